@@ -483,6 +483,32 @@ def test_callback_streams_running_mean(key):
 
 
 @pytest.mark.parametrize("key", KEYS)
+def test_callback_returning_true_stops_after_that_step(key):
+    warmup, draws, thin, stop_at = 3, 6, 2, 8  # step 8 ends kept draw (8 - 3 + 1) // 2 = 3
+    full = run(key, warmup=warmup, draws=draws, thin=thin)
+    calls = []
+
+    def callback(step, state, info):
+        calls.append(step)
+        return step == stop_at
+
+    chains = run(key, warmup=warmup, draws=draws, thin=thin, callback=callback)
+    assert calls == list(range(stop_at + 1))
+    assert chains.num_steps == stop_at + 1
+    assert chains.samples.shape[0] == 3
+    torch.testing.assert_close(chains.samples, full.samples[:3], rtol=0, atol=0)
+    assert all(v.shape[0] == 3 for v in chains.info.values())
+    stopped_in_warmup = run(key, warmup=warmup, draws=draws, callback=lambda s, *_: s == 1)
+    assert stopped_in_warmup.num_steps == 2 and stopped_in_warmup.samples.shape[0] == 0
+
+
+def test_store_info_false_keeps_no_info():
+    chains = run("mh", draws=5, store=False, store_info=False)
+    assert chains.samples is None and chains.info == {}
+    assert chains.num_steps == 4 + 5
+
+
+@pytest.mark.parametrize("key", KEYS)
 def test_thin_keeps_every_thin_th_draw(key):
     thin, draws = 3, 4
     full = run(key, warmup=4, draws=draws * thin, thin=1)

@@ -16,19 +16,33 @@ from .integrators import (
     render_smallpt,
 )
 from .materials import Material, dielectric, diffuse_direction, reflect, schlick
+from .pssmlt import (
+    Bootstrap,
+    ExpectedValueSplatter,
+    PrimarySampleTarget,
+    PSSMLTResult,
+    bootstrap,
+    pssmlt_proposal,
+    render_pssmlt,
+)
 from .scene import Scene, SceneTensors, Sphere
 from .scenes import SCENES, caustic, furnace, get_scene, smallpt
 
 __all__ = [
+    "Bootstrap",
     "Camera",
+    "ExpectedValueSplatter",
     "Material",
     "METHODS",
     "PathTracer",
+    "PrimarySampleTarget",
+    "PSSMLTResult",
     "SCENES",
     "Scene",
     "SceneTensors",
     "Sphere",
     "balance_heuristic",
+    "bootstrap",
     "caustic",
     "dielectric",
     "diffuse_direction",
@@ -40,8 +54,10 @@ __all__ = [
     "num_dims",
     "pixel_index",
     "psi",
+    "pssmlt_proposal",
     "reflect",
     "render",
+    "render_pssmlt",
     "render_smallpt",
     "save_image",
     "save_npy",

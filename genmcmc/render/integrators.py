@@ -308,6 +308,7 @@ def render(
     return_stderr: bool = False,
     progress: bool = False,
     callback: Callable[[int, int], None] | None = None,
+    time_limit_s: float | None = None,
 ) -> Tensor | tuple[Tensor, Tensor]:
     """Render a linear HDR image ``[H, W, 3]`` by splatting Ψ(u) and dividing by ``spp``.
 
@@ -325,6 +326,9 @@ def render(
         return_stderr: also return the Monte Carlo standard error of every pixel
             ``[H, W, 3]`` (from the per-path sample variance).
         progress: a tqdm bar; ``callback(done_paths, total_paths)`` after each batch.
+        time_limit_s: stop after the first batch that ends past this wall-clock budget; each
+            pixel is then divided by the paths it actually got (stratified: a whole number of
+            passes over the image, plus one for the pixels the last pass reached).
     """
     if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
         raise ValueError(f"dtype must be a floating torch.dtype, got {dtype!r}")
@@ -333,6 +337,8 @@ def render(
     batch_paths = _check_int(batch_paths, "batch_paths")
     if return_stderr and stratify and spp < 2:
         raise ValueError(f"return_stderr with stratify=True needs spp >= 2, got {spp}")
+    if time_limit_s is not None and not time_limit_s > 0:
+        raise ValueError(f"time_limit_s must be > 0 or None, got {time_limit_s!r}")
     device = torch.device(device) if device is not None else torch.device("cpu")
     g = _generator(seed, generator, device)
     pixels = width * height
@@ -361,19 +367,31 @@ def render(
             bar.update(m)
         if callback is not None:
             callback(start + m, total)
+        done = start + m
+        if time_limit_s is not None and time.perf_counter() - start_time >= time_limit_s:
+            break
     if bar is not None:
-        bar.set_postfix(paths_per_s=f"{total / (time.perf_counter() - start_time):.3g}")
+        bar.set_postfix(paths_per_s=f"{done / (time.perf_counter() - start_time):.3g}")
         bar.close()
-    image = (acc / spp).view(height, width, 3)
-    if not return_stderr:
-        return image
-    if stratify:  # spp iid paths per pixel
-        var = (acc2 - acc * acc / spp).clamp(min=0) / (spp - 1)
-        stderr = (var / spp).sqrt()
-    else:  # N iid paths, each g_i = f_i·1{pixel}; estimate = Σ g_i / spp
-        var_g = (acc2 - acc * acc / total).clamp(min=0) / (total - 1)
-        stderr = (total * var_g).sqrt() / spp
-    return image, stderr.view(height, width, 3)
+    if stratify:  # n_j iid paths in pixel j
+        if done < pixels or (return_stderr and done < 2 * pixels):
+            raise ValueError(
+                f"time_limit_s={time_limit_s} allowed {done} paths, fewer than "
+                f"{2 if return_stderr else 1} per pixel ({pixels} pixels); raise the limit"
+            )
+        n = torch.full((pixels, 1), done // pixels, dtype=dtype, device=device)
+        n[: done % pixels] += 1
+        image = acc / n
+        if return_stderr:
+            var = (acc2 - acc * image).clamp(min=0) / (n - 1)
+            stderr = (var / n).sqrt()
+    else:  # N iid paths, each g_i = f_i·1{pixel}; estimate = Σ g_i / (N / pixels)
+        image = acc * (pixels / done)
+        if return_stderr:
+            var_g = (acc2 - acc * acc / done).clamp(min=0) / max(done - 1, 1)
+            stderr = (done * var_g).sqrt() * (pixels / done)
+    image = image.view(height, width, 3)
+    return (image, stderr.view(height, width, 3)) if return_stderr else image
 
 
 def _subpixel_positions(cell: Tensor, u0: Tensor, u1: Tensor, width: int, height: int) -> Tensor:

@@ -46,8 +46,9 @@ def sample(
     thin: int = 1,
     seed: int | torch.Generator | None = None,
     progress: bool = True,
-    callback: Callable[[int, NamedTuple, NamedTuple], None] | None = None,
+    callback: Callable[[int, NamedTuple, NamedTuple], bool | None] | None = None,
     store: bool = True,
+    store_info: bool = True,
 ) -> Chains:
     """Run ``sampler`` on ``target`` from ``x0 [C, *event]``.
 
@@ -56,8 +57,11 @@ def sample(
 
     ``callback(step, state, info)`` is called after every step (warm-up included; ``step``
     counts from 0, draws start at ``num_warmup``) with the sampler's State and Info, so long
-    runs can stream reductions (running means, image splats) with ``store=False`` instead of
-    keeping every draw. Keep callbacks on the device: a ``.item()`` there syncs every step.
+    runs can stream reductions (running means, image splats) with ``store=False`` (no draws)
+    and ``store_info=False`` (no per-draw info) instead of keeping every draw. Keep callbacks
+    on the device: a ``.item()`` there syncs every step. A callback that returns ``True``
+    stops sampling after that step (a wall-clock budget, say); ``Chains`` then holds the draws
+    made so far and ``num_steps`` the steps run.
 
     Unadjusted samplers (``ula``, ``annealed_langevin``) raise ``FloatingPointError`` naming
     the chains and the step at which a state became non-finite.
@@ -94,6 +98,7 @@ def sample(
         leave=False,
     )
     start = time.perf_counter()
+    num_draws, num_steps = num_samples, total
     for step in range(total):
         state, info = sampler.step(state, target, generator)
         grad_evals += sampler.grads_per_step
@@ -105,32 +110,37 @@ def sample(
             draw = (step - num_warmup + 1) // thin - 1
             if store:
                 samples[draw] = state.position
-            _store_info(info_store, info, draw, num_samples)
+            if store_info:
+                _store_info(info_store, info, draw, num_samples)
         if not sampler.adjusted:
             bad = info.num_nonfinite.bool() & (first_bad_step < 0)
             first_bad_step = torch.where(bad, step, first_bad_step)
         if progress and hasattr(info, "accept_prob"):
             accept_sum += info.accept_prob.double().mean()
-        if callback is not None:
-            callback(step, state, info)
-        if (step + 1) % REFRESH_EVERY == 0 or step + 1 == total:
+        stop = callback is not None and callback(step, state, info) is True
+        if stop:
+            num_steps = step + 1
+            num_draws = max(0, num_steps - num_warmup) // thin
+        if stop or (step + 1) % REFRESH_EVERY == 0 or step + 1 == total:
             if not sampler.adjusted:
                 _raise_if_nonfinite(first_bad_step, sampler)
             bar.update((step + 1) - bar.n)
             if progress and hasattr(info, "accept_prob"):
                 bar.set_postfix(accept=f"{accept_sum.item() / (step + 1):.3f}", refresh=False)
+        if stop:
+            break
     bar.close()
     if x.device.type == "cuda":
         torch.cuda.synchronize(x.device)
     return Chains(
-        samples=samples,
-        info=info_store,
+        samples=samples[:num_draws] if store else None,
+        info={key: value[:num_draws] for key, value in info_store.items()},
         sampler=sampler,
         num_warmup=num_warmup,
         thin=thin,
         wall_time=time.perf_counter() - start,
         num_grad_evals=grad_evals,
-        num_steps=total,
+        num_steps=num_steps,
     )
 
 
