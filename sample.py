@@ -4,6 +4,7 @@
     python sample.py ckpt_path=outputs/train/.../checkpoints/last.ckpt num_samples=64
     python sample.py ckpt_path=... sampler=ddim sampler.num_steps=50      # or ancestral, pc
     python sample.py ckpt_path=... task=inpaint sampler=hmc               # VAE / HVAE
+    python sample.py target=render scene=caustic sampler=mh render.method=pssmlt render.spp=64
 
 Writes, in Hydra's run folder:
 - target mode: ``samples.pt`` (draws ``[draws, chains, *event]``, info, adapted sampler
@@ -13,7 +14,11 @@ Writes, in Hydra's run folder:
   scatter plot for 2-D data) and ``metrics.json``; sampling runs through Lightning's predict
   loop, so ``trainer=ddp`` spreads it over devices;
 - ``task=inpaint``: ``inpaint.png`` (each row: the masked test digit, then completions
-  sampled from the latent posterior with the registry sampler) and ``inpaint.pt``.
+  sampled from the latent posterior with the registry sampler) and ``inpaint.pt``;
+- ``target=render`` (``configs/target/render.yaml``): ``image.npy`` and ``image.pfm`` (linear
+  HDR), ``image.png`` (tone-mapped, gamma 2.2) and ``render.json``, rendered by path tracing
+  (``render.method=pt|pt_mis``) or by PSSMLT (``render.method=pssmlt``: ``mh`` on primary
+  samples; an ``mh`` config without a proposal gets Kelemen's mixture from ``render.*``).
 
 Without ``sampler=...`` a checkpoint samples with the sampler it was trained with, and a
 target with ``hmc``.
@@ -21,6 +26,7 @@ target with ``hmc``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -32,6 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from genmcmc.io import atomic_save
 from genmcmc.models import load_checkpoint
+from genmcmc.render import num_dims, pssmlt_proposal, render, render_pssmlt, save_image
 from genmcmc.runs import (
     SampleWriter,
     predict_samples,
@@ -40,7 +47,7 @@ from genmcmc.runs import (
     write_json,
     write_samples,
 )
-from genmcmc.samplers import sample
+from genmcmc.samplers import MH, sample
 from genmcmc.targets import half_mask
 from genmcmc.viz import plot_samples, plot_traces
 
@@ -49,6 +56,7 @@ log = logging.getLogger("genmcmc.sample")
 CONFIGS = Path(__file__).resolve().parent / "configs"
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 TASKS = ("generate", "inpaint")
+RENDER_METHODS = ("pt", "pt_mis", "pssmlt")
 
 
 def initial_state(target, num_chains: int, radius: float, generator, device, dtype):
@@ -63,6 +71,8 @@ def initial_state(target, num_chains: int, radius: float, generator, device, dty
 def run(cfg: DictConfig, out_dir: Path) -> dict:
     if cfg.ckpt_path is not None:
         return run_checkpoint(cfg, Path(out_dir))
+    if cfg.get("render") is not None:
+        return run_render(cfg, Path(out_dir))
     if cfg.dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}; got {cfg.dtype!r}")
     device, dtype = torch.device(cfg.device), DTYPES[cfg.dtype]
@@ -111,6 +121,81 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     plot_traces(chains.samples, out_dir / "traces.png", max_chains=cfg.plot_chains)
     log.info("wrote samples.pt, summary.csv, samples.png, traces.png to %s", out_dir)
     return {"chains": chains, "summary": summary}
+
+
+def run_render(cfg: DictConfig, out_dir: Path) -> dict:
+    """Render ``cfg.scene`` by path tracing or PSSMLT; write the HDR and tone-mapped images."""
+    r = cfg.render
+    if r.method not in RENDER_METHODS:
+        raise ValueError(f"render.method must be one of {list(RENDER_METHODS)}; got {r.method!r}")
+    if r.dtype not in DTYPES:
+        raise ValueError(f"render.dtype must be one of {sorted(DTYPES)}; got {r.dtype!r}")
+    scene = instantiate(cfg.scene)
+    common = dict(
+        max_depth=r.max_depth,
+        seed=cfg.seed,
+        device=torch.device(cfg.device),
+        dtype=DTYPES[r.dtype],
+        time_limit_s=r.time_limit_s,
+        progress=cfg.progress,
+        batch_paths=r.batch_paths,
+    )
+    if r.method == "pssmlt":
+        result = render_pssmlt(
+            scene,
+            r.width,
+            r.height,
+            r.spp,
+            r.integrand,
+            sampler=pssmlt_sampler(cfg),
+            num_chains=r.num_chains,
+            num_bootstrap=r.num_bootstrap,
+            **common,
+        )
+        image = result.image
+        stats = {
+            k: v.item() if isinstance(v, torch.Tensor) else v
+            for k, v in result._asdict().items()
+            if k != "image"
+        }
+    else:
+        if cfg.get("sampler") is not None:
+            raise ValueError(
+                f"render.method={r.method} traces independent paths, no Markov chain; drop "
+                f"sampler=... or use render.method=pssmlt"
+            )
+        paths = [0]
+        image = render(
+            scene,
+            r.width,
+            r.height,
+            r.spp,
+            r.method,
+            callback=lambda done, total: paths.__setitem__(0, done),
+            **common,
+        )
+        stats = {"paths": paths[0], "paths_per_pixel": paths[0] / (r.width * r.height)}
+    stats = {"scene": scene.name, "method": r.method, **stats}
+    for suffix in (".npy", ".pfm", ".png"):
+        save_image(out_dir / f"image{suffix}", image)
+    write_json(stats, out_dir / "render.json")
+    log.info("%s: %s; wrote image.npy, image.pfm, image.png to %s", scene.name, stats, out_dir)
+    return {"image": image, "stats": stats}
+
+
+def pssmlt_sampler(cfg: DictConfig) -> MH:
+    """The ``mh`` of ``cfg.sampler`` (default ``mh``) with Kelemen's mixture from
+    ``cfg.render`` as its proposal unless the config names one."""
+    r = cfg.render
+    proposal = pssmlt_proposal(
+        num_dims(r.max_depth, r.integrand), r.large_step_prob, r.small_step, r.s1, r.s2, r.sigma
+    )
+    if cfg.get("sampler") is None:
+        return MH(proposal=proposal)
+    sampler = instantiate(cfg.sampler)
+    if isinstance(sampler, MH) and sampler.proposal is None:
+        sampler = dataclasses.replace(sampler, proposal=proposal)
+    return sampler
 
 
 def run_checkpoint(cfg: DictConfig, out_dir: Path) -> dict:

@@ -22,6 +22,7 @@ from .pssmlt import (
     PrimarySampleTarget,
     PSSMLTResult,
     bootstrap,
+    large_step_component,
     pssmlt_proposal,
     render_pssmlt,
 )
@@ -50,6 +51,7 @@ __all__ = [
     "get_scene",
     "intersect_sphere",
     "intersect_spheres",
+    "large_step_component",
     "luminance",
     "num_dims",
     "pixel_index",

@@ -60,6 +60,7 @@ __all__ = [
     "PrimarySampleTarget",
     "Evaluation",
     "pssmlt_proposal",
+    "large_step_component",
     "Bootstrap",
     "bootstrap",
     "ExpectedValueSplatter",
@@ -76,6 +77,7 @@ class Evaluation(NamedTuple):
     pos: Tensor  # [C, 2] image positions
     rgb: Tensor  # [C, 3] contributions f(u)
     luminance: Tensor  # [C] I(u)
+    version: int  # u._version when traced (an in-place write to u invalidates the memo)
 
 
 class PrimarySampleTarget:
@@ -101,25 +103,26 @@ class PrimarySampleTarget:
         return f"PrimarySampleTarget({self.tracer!r})"
 
     def evaluate(self, u: Tensor) -> Evaluation:
-        if self.last is not None and _same_tensor(u, self.last.u):
+        if self.last is not None and _same_tensor(u, self.last):
             return self.last
         pos, rgb = self.tracer(u)
-        self.last = Evaluation(u, pos, rgb, luminance(rgb))
+        self.last = Evaluation(u, pos, rgb, luminance(rgb), u._version)
         return self.last
 
     def log_prob(self, u: Tensor) -> Tensor:
         return self.evaluate(u).luminance.log()
 
 
-def _same_tensor(a: Tensor, b: Tensor) -> bool:
-    """``a`` and ``b`` view the same storage, identically, and neither was written since."""
+def _same_tensor(u: Tensor, memo: Evaluation) -> bool:
+    """``u`` views the memo's storage identically, and nothing wrote to it since."""
+    m = memo.u
     return (
-        a.data_ptr() == b.data_ptr()
-        and a.shape == b.shape
-        and a.stride() == b.stride()
-        and a.dtype == b.dtype
-        and a.device == b.device
-        and a._version == b._version
+        u.data_ptr() == m.data_ptr()
+        and u.shape == m.shape
+        and u.stride() == m.stride()
+        and u.dtype == m.dtype
+        and u.device == m.device
+        and u._version == memo.version
     )
 
 
@@ -146,6 +149,24 @@ def pssmlt_proposal(
     )
     large = Independence(Uniform(0.0, 1.0, event_shape=dim))
     return Mixture([large, small], [large_step_prob, 1.0 - large_step_prob])
+
+
+def large_step_component(proposal: Proposal) -> int | None:
+    """The mixture component of ``proposal`` that draws ``u`` uniformly on the unit cube
+    independently of the state (0 for such a proposal alone); ``None`` if there is none.
+    Only those proposals' luminances are unbiased samples of ``b``."""
+
+    def is_large(p: Proposal) -> bool:
+        d = getattr(p, "distribution", None)
+        return (
+            isinstance(p, Independence)
+            and isinstance(d, Uniform)
+            and bool((d.low == 0).all() and (d.high == 1).all())
+        )
+
+    if isinstance(proposal, Mixture):
+        return next((k for k, p in enumerate(proposal.proposals) if is_large(p)), None)
+    return 0 if is_large(proposal) else None
 
 
 class Bootstrap(NamedTuple):
@@ -209,15 +230,21 @@ class ExpectedValueSplatter:
     Args:
         target: the :class:`PrimarySampleTarget` that ``mh`` samples.
         start: the chains' initial ``u [C, n]`` (e.g. :attr:`Bootstrap.starts`).
+        large_step: the proposal component of the large steps
+            (:func:`large_step_component`), or ``None`` when there are none.
         time_limit_s: wall-clock budget, or ``None``.
     """
 
     def __init__(
-        self, target: PrimarySampleTarget, start: Tensor, time_limit_s: float | None = None
+        self,
+        target: PrimarySampleTarget,
+        start: Tensor,
+        large_step: int | None = 0,
+        time_limit_s: float | None = None,
     ):
         if time_limit_s is not None and not time_limit_s > 0:
             raise ValueError(f"time_limit_s must be > 0 or None, got {time_limit_s!r}")
-        self.target, self.time_limit_s = target, time_limit_s
+        self.target, self.large_step, self.time_limit_s = target, large_step, time_limit_s
         tracer = target.tracer
         self.width, self.height = tracer.width, tracer.height
         current = target.evaluate(start)
@@ -254,7 +281,10 @@ class ExpectedValueSplatter:
         self.rgb = torch.where(moved, y.rgb, self.rgb)
         self.lum = torch.where(info.accepted, y.luminance, self.lum)
 
-        large = info.proposal_component == 0
+        if self.large_step is None:
+            large = torch.zeros_like(info.accepted)
+        else:
+            large = info.proposal_component == self.large_step
         self.num_steps += 1
         self.accept_sum += a.double().sum()
         self.large_accept_sum += torch.where(large, a, 0.0).double().sum()
@@ -280,7 +310,7 @@ class PSSMLTResult(NamedTuple):
     bootstrap_normalization: Tensor  # [] b̂ from the bootstrap alone
     bootstrap_stderr: Tensor  # [] its standard error
     acceptance: float  # mean acceptance probability, all steps
-    large_step_acceptance: float  # mean acceptance probability of large steps
+    large_step_acceptance: float  # mean acceptance probability of large steps (NaN: none)
     num_mutations: int  # steps · chains
     mutations_per_pixel: float
     wall_time: float  # seconds, bootstrap included
@@ -302,6 +332,7 @@ def render_pssmlt(
     dtype: torch.dtype = torch.float64,
     time_limit_s: float | None = None,
     progress: bool = False,
+    batch_paths: int = 1 << 16,
 ) -> PSSMLTResult:
     """Render ``[H, W, 3]`` with PSSMLT: ``spp`` mutations per pixel on average
     (``W·H·spp / num_chains`` ``mh`` steps per chain, rounded up) over Ψ of ``method``
@@ -314,6 +345,7 @@ def render_pssmlt(
         time_limit_s: stop at this wall-clock budget (bootstrap included); the image is then
             normalised by the mutations actually made.
         progress: ``sample()``'s progress bar.
+        batch_paths: bootstrap paths traced at once.
     """
     if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
         raise ValueError(f"dtype must be a floating torch.dtype, got {dtype!r}")
@@ -337,7 +369,15 @@ def render_pssmlt(
             "random walk leaves [0, 1)^n"
         )
     generator = make_generator(seed, device)
-    boot = bootstrap(target, num_bootstrap, num_chains, generator, device=device, dtype=dtype)
+    boot = bootstrap(
+        target,
+        num_bootstrap,
+        num_chains,
+        generator,
+        device=device,
+        dtype=dtype,
+        batch_paths=batch_paths,
+    )
     budget = None
     if time_limit_s is not None:
         budget = time_limit_s - (time.perf_counter() - start_time)
@@ -346,7 +386,8 @@ def render_pssmlt(
                 f"the bootstrap of {num_bootstrap} paths used all of time_limit_s="
                 f"{time_limit_s}; lower num_bootstrap or raise the limit"
             )
-    splatter = ExpectedValueSplatter(target, boot.starts, budget)
+    large_step = large_step_component(sampler.proposal)
+    splatter = ExpectedValueSplatter(target, boot.starts, large_step, budget)
     num_steps = math.ceil(width * height * spp / num_chains)
     sample(
         target,
@@ -370,7 +411,9 @@ def render_pssmlt(
         bootstrap_normalization=boot.normalization,
         bootstrap_stderr=boot.stderr,
         acceptance=splatter.accept_sum.item() / mutations,
-        large_step_acceptance=splatter.large_accept_sum.item() / max(num_large, 1.0),
+        large_step_acceptance=splatter.large_accept_sum.item() / num_large
+        if num_large
+        else math.nan,
         num_mutations=mutations,
         mutations_per_pixel=mutations / (width * height),
         wall_time=time.perf_counter() - start_time,

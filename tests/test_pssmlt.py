@@ -1,0 +1,397 @@
+"""PSSMLT (genmcmc.render.pssmlt): the primary-sample target, Kelemen's mixture in detailed
+balance on the unit cube, the bootstrap, expected-value splatting, the furnace and agreement
+with the path tracer on a small scene — each statistical check with a negative control."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from genmcmc.render import (
+    ExpectedValueSplatter,
+    PathTracer,
+    PrimarySampleTarget,
+    bootstrap,
+    furnace,
+    large_step_component,
+    luminance,
+    pssmlt_proposal,
+    render,
+    render_pssmlt,
+    smallpt,
+)
+from genmcmc.render import pssmlt as pssmlt_module
+from genmcmc.samplers import MH, sample
+from genmcmc.samplers.proposals import (
+    ExponentialPerturbation,
+    Independence,
+    Mixture,
+    Proposal,
+    wrap_unit,
+)
+from genmcmc.targets import Uniform, from_log_prob
+
+F64 = torch.float64
+
+
+def gen(seed: int) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+class CountingTracer(PathTracer):
+    """A path tracer that counts the paths it traces."""
+
+    traced = 0
+
+    def __call__(self, u):
+        self.traced += u.shape[0]
+        return super().__call__(u)
+
+
+def small_target(method="pt", max_depth=4, width=4, height=3) -> PrimarySampleTarget:
+    return PrimarySampleTarget(CountingTracer(smallpt(), width, height, method, max_depth))
+
+
+# ----------------------------------------------------------------------------- the target
+
+
+def test_target_log_prob_is_log_luminance():
+    target = small_target()
+    u = torch.rand(4096, target.tracer.dim, generator=gen(0), dtype=F64)
+    assert target.event_shape == (target.tracer.dim,)
+    _, rgb = PathTracer(smallpt(), 4, 3, "pt", 4)(u)
+    lp = target.log_prob(u)
+    lum = luminance(rgb)
+    assert bool((lum == 0).any()) and bool((lum > 0).any())  # both kinds of path occur
+    assert bool(torch.isneginf(lp[lum == 0]).all())
+    torch.testing.assert_close(lp[lum > 0], lum[lum > 0].log())
+
+
+def test_target_memo_hits_only_the_unmodified_last_tensor():
+    target = small_target()
+    u = torch.rand(64, target.tracer.dim, generator=gen(1), dtype=F64)
+    target.log_prob(u)
+    assert target.tracer.traced == 64
+    assert target.evaluate(u) is target.last and target.evaluate(u.detach()) is target.last
+    assert target.tracer.traced == 64  # MH's proposal is not traced twice
+    target.evaluate(u.clone())
+    assert target.tracer.traced == 128  # another tensor: traced
+    v = target.last.u
+    v[0, 0] = 0.5  # written in place: the memo is stale
+    assert target.evaluate(v).pos[0, 0] == 0.5 and target.tracer.traced == 192
+
+
+def test_target_errors():
+    with pytest.raises(TypeError, match="PathTracer"):
+        PrimarySampleTarget(smallpt())
+    target = small_target()
+    with pytest.raises(ValueError, match=r"u must lie in \[0, 1\]"):
+        target.log_prob(torch.full((2, target.tracer.dim), 1.5, dtype=F64))
+
+
+# ----------------------------------------------------------------------------- the proposal
+
+
+def test_pssmlt_proposal_is_kelemens_mixture():
+    proposal = pssmlt_proposal(7)
+    assert isinstance(proposal, Mixture) and proposal.probs == [0.3, 0.7]
+    large, small = proposal.proposals
+    assert large.distribution.event_shape == (7,)
+    assert isinstance(small, ExponentialPerturbation)
+    assert (small.s1, small.s2) == (1 / 1024, 1 / 64)
+    gaussian = pssmlt_proposal(3, large_step_prob=0.1, small_step="gaussian", sigma=0.02)
+    assert gaussian.probs == [0.1, 0.9] and gaussian.proposals[1].scale == 0.02
+    assert gaussian.proposals[1].wrap
+    with pytest.raises(ValueError, match="small_step must be one of"):
+        pssmlt_proposal(3, small_step="lazy")
+    with pytest.raises(ValueError, match="dim"):
+        pssmlt_proposal(0)
+    with pytest.raises(ValueError, match="probability"):
+        pssmlt_proposal(3, large_step_prob=1.5)
+
+
+# Detailed balance, directly: start chains at exact draws of a known density on [0, 1), take
+# one MH step and count the moves between bins. Detailed balance says the expected flow
+# π_i P_ij equals π_j P_ji, so N_ij − N_ji has mean 0 and variance E[N_ij + N_ji] (the
+# counts are multinomial with small cell probabilities): Σ_{i<j} (N_ij − N_ji)² / (N_ij + N_ji)
+# is χ² with one degree of freedom per pair of bins that exchanged chains.
+BINS = 16
+
+
+def toy_log_prob(u):  # a bump plus a ripple, p(u) ∝ exp(2 sin(2πu) − 8 (u − .4)²)
+    u = u[:, 0]
+    return 2 * torch.sin(2 * math.pi * u) - 8 * (u - 0.4) ** 2
+
+
+def exact_toy_draws(num: int, generator) -> torch.Tensor:
+    """Rejection sampling from the uniform (log p ≤ 2)."""
+    out, have = [], 0
+    while have < num:
+        u = torch.rand(4 * num, 1, generator=generator, dtype=F64)
+        keep = torch.rand(4 * num, generator=generator, dtype=F64).log() < toy_log_prob(u) - 2
+        out.append(u[keep])
+        have += out[-1].shape[0]
+    return torch.cat(out)[:num]
+
+
+class OneSidedPerturbation(Proposal):
+    """Negative control: Kelemen's perturbation whose sign is always +, declared symmetric."""
+
+    def propose(self, x, generator):
+        u = torch.rand(x.shape, generator=generator, dtype=x.dtype)
+        offset = (1 / 64) * torch.exp(-math.log(16) * u)
+        return self._symmetric(wrap_unit(x + offset))
+
+
+def flow_statistic(proposal: Proposal, seed: int, num_chains: int = 400_000) -> dict:
+    g = gen(seed)
+    x0 = exact_toy_draws(num_chains, g)
+    chains = sample(
+        from_log_prob(toy_log_prob), MH(proposal=proposal), x0, 1, seed=g, progress=False
+    )
+    start = (x0[:, 0] * BINS).long()
+    end = (chains.samples[0, :, 0] * BINS).long()
+    counts = torch.zeros(BINS * BINS, dtype=F64).index_add_(
+        0, start * BINS + end, torch.ones(num_chains, dtype=F64)
+    )
+    counts = counts.view(BINS, BINS)
+    upper = torch.triu(torch.ones(BINS, BINS, dtype=torch.bool), diagonal=1)
+    n_ij, n_ji = counts[upper], counts.T[upper]
+    pairs = (n_ij + n_ji) > 0
+    chi2 = ((n_ij - n_ji)[pairs] ** 2 / (n_ij + n_ji)[pairs]).sum().item()
+    df = int(pairs.sum())
+    return {
+        "chi2": chi2,
+        "limit": stats.chi2.ppf(1 - 1e-4, df),
+        "df": df,
+        "moved": (start != end).double().mean().item(),
+        "accept": chains.info["accept_prob"].mean().item(),
+    }
+
+
+@pytest.mark.parametrize("small_step", ["kelemen", "gaussian"])
+def test_pssmlt_proposal_satisfies_detailed_balance(small_step):
+    report = flow_statistic(pssmlt_proposal(1, small_step=small_step), seed=3)
+    assert report["moved"] > 0.1 and report["df"] > 40, report  # many chains crossed bins
+    assert report["chi2"] < report["limit"], report
+
+
+def test_detailed_balance_negative_control():
+    proposal = Mixture([pssmlt_proposal(1).proposals[0], OneSidedPerturbation()], [0.3, 0.7])
+    report = flow_statistic(proposal, seed=3)
+    assert report["moved"] > 0.1, report
+    assert report["chi2"] > 3 * report["limit"], report
+
+
+# ----------------------------------------------------------------------------- bootstrap
+
+
+def test_bootstrap_normalisation_and_starts():
+    target = small_target()
+    num = 3000
+    boot = bootstrap(target, num, 50_000, gen(4), batch_paths=1024)
+    u = torch.rand(num, target.tracer.dim, generator=gen(4), dtype=F64)  # the same draws
+    lum = target.evaluate(u).luminance
+    torch.testing.assert_close(boot.normalization, lum.mean())
+    torch.testing.assert_close(boot.stderr, lum.std() / math.sqrt(num))
+    assert boot.num_paths == num and boot.starts.shape == (50_000, target.tracer.dim)
+    # Every start is a bootstrap path, chosen with probability ∝ its luminance.
+    index = torch.cdist(boot.starts, u).argmin(1)
+    torch.testing.assert_close(boot.starts, u[index], rtol=0, atol=0)
+    counts = torch.bincount(index, minlength=num).double()
+    p = lum / lum.sum()
+    assert counts[p == 0].sum() == 0
+    top = p.argsort(descending=True)[:20]  # the brightest paths: enough draws for a z-test
+    z = (counts[top] - 50_000 * p[top]) / (50_000 * p[top] * (1 - p[top])).sqrt()
+    assert z.abs().max() < 4.5, z
+
+
+def test_bootstrap_without_light_is_an_error():
+    dark = furnace(emission=0.0)
+    target = PrimarySampleTarget(PathTracer(dark, 2, 2, "pt", 2))
+    with pytest.raises(ValueError, match="none of the 100 bootstrap paths carries light"):
+        bootstrap(target, 100, 4, gen(0))
+
+
+# ----------------------------------------------------------------------------- splatting
+
+
+class FixedProposal(Proposal):
+    def __init__(self, y):
+        self.y = y
+
+    def propose(self, x, generator):
+        return self._symmetric(self.y.clone())
+
+
+def test_expected_value_splat_of_one_step():
+    target = small_target()
+    dim = target.tracer.dim
+    pool = torch.rand(4096, dim, generator=gen(5), dtype=F64)
+    ev = target.evaluate(pool)
+    light = ev.luminance > 0
+    x, y = pool[light][:8], torch.cat([pool[light][8:14], pool[~light][:2]])
+    splatter = ExpectedValueSplatter(target, x, large_step=None)
+    sample(target, MH(proposal=FixedProposal(y)), x, 1, seed=0, progress=False, callback=splatter)
+    fx, fy = target.evaluate(x), target.evaluate(y)
+    a = (fy.luminance / fx.luminance).clamp(max=1)
+    expected = torch.zeros(12, 3, dtype=F64)
+    pixel = pssmlt_module.pixel_index
+    expected.index_add_(0, pixel(fx.pos, 4, 3), fx.rgb * ((1 - a) / fx.luminance)[:, None])
+    w_y = torch.where(a > 0, a / fy.luminance.clamp(min=1e-300), 0.0)
+    expected.index_add_(0, pixel(fy.pos, 4, 3), fy.rgb * w_y[:, None])
+    torch.testing.assert_close(splatter.splat, expected)
+    assert splatter.num_steps == 1 and splatter.num_large.item() == 0
+    torch.testing.assert_close(splatter.accept_sum, a.sum())
+    # The chains' colours follow their states: accepted where a = 1 here.
+    assert bool((a[-2:] == 0).all())  # the two dark proposals are rejected
+    image = splatter.image(2.0)
+    torch.testing.assert_close(image, (expected * 2.0 * 12 / 8).view(3, 4, 3))
+
+
+def test_splatter_time_limit_and_errors():
+    target = small_target()
+    x = bootstrap(target, 1024, 4, gen(6)).starts
+    splatter = ExpectedValueSplatter(target, x, time_limit_s=1e-9)
+    time.sleep(0.01)
+    proposal = pssmlt_proposal(target.tracer.dim)
+    chains = sample(target, MH(proposal=proposal), x, 50, seed=0, progress=False, callback=splatter)
+    assert chains.num_steps == 1 and splatter.num_steps == 1
+    with pytest.raises(ValueError, match="time_limit_s must be > 0"):
+        ExpectedValueSplatter(target, x, time_limit_s=0)
+    pool = torch.rand(256, target.tracer.dim, generator=gen(7), dtype=F64)
+    dark = pool[target.evaluate(pool).luminance == 0][:1]
+    with pytest.raises(ValueError, match="light-carrying"):
+        ExpectedValueSplatter(target, dark)
+
+
+def test_large_step_component():
+    assert large_step_component(pssmlt_proposal(3)) == 0
+    swapped = Mixture(pssmlt_proposal(3).proposals[::-1], [0.7, 0.3])
+    assert large_step_component(swapped) == 1
+    assert large_step_component(pssmlt_proposal(3).proposals[0]) == 0
+    assert large_step_component(ExponentialPerturbation()) is None
+    other_box = Independence(Uniform(0.0, 2.0, event_shape=3))
+    assert large_step_component(Mixture([other_box, ExponentialPerturbation()], [0.5, 0.5])) is None
+
+
+def test_small_steps_alone_leave_b_to_the_bootstrap():
+    result = render_pssmlt(
+        smallpt(),
+        4,
+        3,
+        64,
+        "pt",
+        3,
+        sampler=MH(proposal=ExponentialPerturbation()),
+        num_chains=256,
+        num_bootstrap=2048,
+        seed=7,
+    )
+    torch.testing.assert_close(result.normalization, result.bootstrap_normalization)
+    assert math.isnan(result.large_step_acceptance)
+
+
+def test_render_pssmlt_errors():
+    scene = smallpt()
+    with pytest.raises(TypeError, match="mh"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, sampler=object())
+    with pytest.raises(ValueError, match="proposal on the unit cube"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, sampler=MH())
+    with pytest.raises(ValueError, match="used all of time_limit_s"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, num_bootstrap=1 << 14, time_limit_s=1e-6)
+
+
+def test_render_pssmlt_is_reproducible_and_records_acceptance():
+    kw = dict(num_chains=256, num_bootstrap=2048, seed=7)
+    a = render_pssmlt(smallpt(), 4, 3, 64, "pt_mis", 3, **kw)
+    b = render_pssmlt(smallpt(), 4, 3, 64, "pt_mis", 3, **kw)
+    torch.testing.assert_close(a.image, b.image, rtol=0, atol=0)
+    assert a.num_mutations == 256 * 3 and a.mutations_per_pixel == 64
+    assert 0 < a.large_step_acceptance < a.acceptance < 1
+
+
+# ----------------------------------------------------------------------------- furnace
+
+
+@pytest.mark.parametrize("method", ["pt", "pt_mis"])
+@pytest.mark.parametrize("seed", range(4))
+def test_furnace_pssmlt_within_one_percent(method, seed):
+    """Radiance 1 everywhere inside the furnace (albedo .5, emission .5: L = .5/(1 − .5))."""
+    result = render_pssmlt(
+        furnace(), 4, 4, 64, method, 16, num_chains=512, num_bootstrap=4096, seed=seed
+    )
+    exact = 1 - 0.5**17  # 17 emitting vertices x₁ … x₁₇
+    assert abs(result.image.mean().item() / exact - 1) < 0.01
+
+
+# ----------------------------------------------------------------------------- vs the path tracer
+
+WIDTH, HEIGHT, DEPTH, RUNS = 4, 3, 4, 16
+
+
+def tempered(beta: float):
+    """Negative control: a target ∝ I^beta while the splats still weigh by 1/I."""
+
+    class Tempered(PrimarySampleTarget):
+        def log_prob(self, u):
+            lp = super().log_prob(u)
+            return torch.where(torch.isfinite(lp), beta * lp, lp)
+
+    return Tempered
+
+
+@pytest.fixture(scope="module")
+def path_traced():
+    image, stderr = render(
+        smallpt(), WIDTH, HEIGHT, 20_000, "pt", DEPTH, seed=1, return_stderr=True
+    )
+    return luminance(image), luminance(stderr)  # a sum of sds bounds the luminance's sd
+
+
+def agreement(monkeypatch, path_traced, beta=None) -> dict:
+    """PSSMLT's per-pixel luminance over RUNS independent renders against the path tracer:
+    Σ z² over pixels, z = (mean − PT) / √(sem² + PT's stderr²). Each z² is about F(1, RUNS−1)
+    (the sem has RUNS − 1 degrees of freedom); the limit is the 1 − 1e-4 quantile of a sum
+    of independent ones, simulated."""
+    if beta is not None:
+        monkeypatch.setattr(pssmlt_module, "PrimarySampleTarget", tempered(beta))
+    runs = torch.stack(
+        [
+            luminance(
+                render_pssmlt(
+                    smallpt(),
+                    WIDTH,
+                    HEIGHT,
+                    2000,
+                    "pt",
+                    DEPTH,
+                    num_chains=1024,
+                    num_bootstrap=1 << 14,
+                    seed=100 + s,
+                ).image
+            )
+            for s in range(RUNS)
+        ]
+    )
+    pt, pt_stderr = path_traced
+    sem = runs.std(0) / math.sqrt(RUNS)
+    z2 = ((runs.mean(0) - pt) ** 2 / (sem**2 + pt_stderr**2)).sum().item()
+    rng = np.random.default_rng(0)
+    null = rng.f(1, RUNS - 1, size=(100_000, pt.numel())).sum(1)
+    return {"z2": z2, "limit": float(np.quantile(null, 1 - 1e-4))}
+
+
+def test_pssmlt_image_equals_path_tracing(monkeypatch, path_traced):
+    report = agreement(monkeypatch, path_traced)
+    assert report["z2"] < report["limit"], report
+
+
+def test_pssmlt_agreement_negative_control(monkeypatch, path_traced):
+    report = agreement(monkeypatch, path_traced, beta=0.0)  # uniform on lit paths
+    assert report["z2"] > report["limit"], report
