@@ -47,7 +47,6 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch (libgomp reads it at load)
 
 import argparse  # noqa: E402
-import contextlib  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
@@ -71,13 +70,20 @@ from genmcmc.runs import to_unit_range  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from report import write_block  # noqa: E402
+from report import (  # noqa: E402
+    DISTURBED_CORES,
+    Section,
+    git_revision,
+    load_cell,
+    loadavg,
+    machine,
+    write_block,
+)
 
 import train as train_script  # noqa: E402
 
 THREADS = 2
 SEED = 0  # the generator seed of every sampler (same start noise for all of them)
-DISTURBED_CORES = 0.25  # other processes' mean CPU use (cores) above which a section is flagged
 COMMON = ["trainer.enable_progress_bar=false", "+trainer.enable_model_summary=false"]
 SETTINGS = {  # name: (full run, --quick)
     "num_fd_samples": (1437, 64),  # digits samples per sampler (1437 = the train split)
@@ -100,97 +106,6 @@ VDM_EPOCHS = 50  # experiment=vdm_digits trains 100 epochs; capped (option --vdm
 def log(message: str) -> None:
     stamp = time.strftime("%H:%M:%S")
     print(f"[generative bench {stamp}] {message}", file=sys.stderr, flush=True)
-
-
-# --- machine, load and disturbance -----------------------------------------------------------
-
-
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    with contextlib.suppress(OSError):
-        cpuinfo = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = next((s.split(":", 1)[1].strip() for s in cpuinfo if s.startswith("model name")), cpu)
-    return (
-        f"{cpu}, {os.cpu_count()} logical cores ({len(os.sched_getaffinity(0))} usable), "
-        f"torch threads {torch.get_num_threads()} (inter-op {torch.get_num_interop_threads()}), "
-        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}"
-    )
-
-
-def git_revision() -> str:
-    """The checked-out commit, read from ``.git`` without running git (so the working
-    tree's state is not checked)."""
-    git = ROOT / ".git"
-    with contextlib.suppress(OSError, StopIteration):
-        head = (git / "HEAD").read_text().strip()
-        if not head.startswith("ref: "):
-            return head[:7]
-        ref = head[5:]
-        if (git / ref).is_file():
-            return (git / ref).read_text().strip()[:7]
-        packed = (git / "packed-refs").read_text().splitlines()
-        return next(s.split()[0][:7] for s in packed if s.endswith(" " + ref))
-    return "unknown"
-
-
-def loadavg() -> str:
-    return " ".join(f"{v:.2f}" for v in os.getloadavg())
-
-
-def _busy_seconds() -> float | None:
-    """CPU seconds all processes have used since boot (``/proc/stat``), or None."""
-    with contextlib.suppress(OSError, ValueError, IndexError):
-        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-        busy = sum(fields[:8]) - fields[3] - fields[4]  # all but idle and iowait
-        return busy / os.sysconf("SC_CLK_TCK")
-    return None
-
-
-class Section:
-    """A timed section: wall seconds, load average at start and end, and the mean number of
-    cores other processes kept busy during it (all busy CPU time minus this process's)."""
-
-    def __init__(self, name: str):
-        self.name = name
-
-    def __enter__(self) -> Section:
-        self.load_start = loadavg()
-        self._busy, self._own = _busy_seconds(), _own_seconds()
-        self._t0 = time.perf_counter()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.wall = time.perf_counter() - self._t0
-        busy = _busy_seconds()
-        self.load_end = loadavg()
-        self.others = None
-        if busy is not None and self._busy is not None and self.wall > 0:
-            other = (busy - self._busy) - (_own_seconds() - self._own)
-            self.others = max(0.0, other / self.wall)
-
-    @property
-    def disturbed(self) -> bool:
-        return self.others is not None and self.others > DISTURBED_CORES
-
-    def record(self) -> dict:
-        return {
-            "wall_s": self.wall,
-            "load_start": self.load_start,
-            "load_end": self.load_end,
-            "others": self.others,
-            "disturbed": self.disturbed,
-        }
-
-
-def _own_seconds() -> float:
-    t = os.times()
-    return t.user + t.system
-
-
-def load_cell(rec: dict) -> str:
-    others = "?" if rec.get("others") is None else f"{rec['others']:.2f}"
-    flag = " **disturbed**" if rec.get("disturbed") else ""
-    return f"{rec['load_start']} → {rec['load_end']} | {others}{flag}"
 
 
 # --- training through train.py ----------------------------------------------------------------

@@ -51,7 +51,6 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch (libgomp reads it at load)
 
 import argparse  # noqa: E402
-import contextlib  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
@@ -70,13 +69,20 @@ from genmcmc.render import get_scene, render, render_pssmlt, tonemap  # noqa: E4
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from report import write_block  # noqa: E402
+from report import (  # noqa: E402
+    DISTURBED_CORES,
+    Section,
+    git_revision,
+    load_cell,
+    loadavg,
+    machine,
+    write_block,
+)
 
 MAX_DEPTH = 16
 REFERENCE_SEED = 12345
 HUGE_SPP = 1 << 20  # "until the time limit"
 PT_BATCH = 1 << 14  # paths per batch of the timed path tracers (the time limit's granularity)
-DISTURBED_CORES = 0.25  # other processes' mean CPU use (cores) above which a run is flagged
 EPS = 0.01  # relMSE's denominator R² + EPS
 METHODS = ("PT", "PT+MIS", "PSSMLT (pt)", "PSSMLT (pt_mis)")
 RATIOS = (("PSSMLT (pt)", "PT"), ("PSSMLT (pt_mis)", "PT"), ("PSSMLT (pt_mis)", "PT+MIS"))
@@ -95,81 +101,6 @@ PSSMLT_THROUGHPUT_S = (5.0, 1.0)  # time limit of each PSSMLT throughput run
 def log(message: str) -> None:
     stamp = time.strftime("%H:%M:%S")
     print(f"[render bench {stamp}] {message}", file=sys.stderr, flush=True)
-
-
-# --- machine, load and disturbance -----------------------------------------------------------
-
-
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    with contextlib.suppress(OSError):
-        cpuinfo = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = next((s.split(":", 1)[1].strip() for s in cpuinfo if s.startswith("model name")), cpu)
-    return (
-        f"{cpu}, {os.cpu_count()} logical cores ({len(os.sched_getaffinity(0))} usable), "
-        f"torch threads {torch.get_num_threads()} (inter-op {torch.get_num_interop_threads()}), "
-        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}"
-    )
-
-
-def git_revision() -> str:
-    """The checked-out commit, read from ``.git`` (git is not run)."""
-    git = ROOT / ".git"
-    with contextlib.suppress(OSError, StopIteration):
-        head = (git / "HEAD").read_text().strip()
-        if not head.startswith("ref: "):
-            return head[:7]
-        ref = head[5:]
-        if (git / ref).is_file():
-            return (git / ref).read_text().strip()[:7]
-        packed = (git / "packed-refs").read_text().splitlines()
-        return next(s.split()[0][:7] for s in packed if s.endswith(" " + ref))
-    return "unknown"
-
-
-def loadavg() -> str:
-    return " ".join(f"{v:.2f}" for v in os.getloadavg())
-
-
-def _busy_seconds() -> float | None:
-    """CPU seconds all processes have used since boot (``/proc/stat``), or None."""
-    with contextlib.suppress(OSError, ValueError, IndexError):
-        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-        return (sum(fields[:8]) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
-    return None
-
-
-def _own_seconds() -> float:
-    t = os.times()
-    return t.user + t.system
-
-
-class Section:
-    """A timed run: wall seconds, load average at start and end, and the mean number of cores
-    other processes kept busy (all busy CPU time minus this process's)."""
-
-    def __enter__(self) -> Section:
-        self.load_start = loadavg()
-        self._busy, self._own = _busy_seconds(), _own_seconds()
-        self._t0 = time.perf_counter()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.wall = time.perf_counter() - self._t0
-        busy, self.others = _busy_seconds(), None
-        self.load_end = loadavg()
-        if busy is not None and self._busy is not None and self.wall > 0:
-            other = (busy - self._busy) - (_own_seconds() - self._own)
-            self.others = max(0.0, other / self.wall)
-
-    def record(self) -> dict:
-        return {
-            "wall_s": self.wall,
-            "load_start": self.load_start,
-            "load_end": self.load_end,
-            "others": self.others,
-            "disturbed": self.others is not None and self.others > DISTURBED_CORES,
-        }
 
 
 # --- 1. throughput ----------------------------------------------------------------------------
@@ -457,13 +388,6 @@ def side_by_side(images: dict[str, Tensor], titles: dict[str, str], path: Path) 
 # --- report -----------------------------------------------------------------------------------
 
 
-def _load(rec: dict) -> str:
-    others = "?" if rec.get("others") is None else f"{rec['others']:.2f}"
-    return f"{rec['load_start']} → {rec['load_end']} | {others}" + (
-        " **disturbed**" if rec.get("disturbed") else ""
-    )
-
-
 def _budget(b: float) -> str:
     return f"{b:g} s"
 
@@ -500,9 +424,9 @@ def report(res: dict, rendered_again: bool = False) -> str:
         "### 1. Throughput",
         "",
         f"`render(scene, {res['width']}, {res['height']}, spp, method, max_depth={MAX_DEPTH}, "
-        "seed=0)` (float64, batches of 65536 paths), spp chosen from a 1-spp warm-up so that the "
-        "render takes about "
-        f"{meta['throughput_s']:g} s.",
+        "seed=0)` (float64, batches of 65536 paths); spp is extrapolated from untimed warm-up "
+        "renders (spp doubled from 1 until one takes a quarter of the target) so that the timed "
+        f"render takes about {meta['throughput_s']:g} s.",
         "",
         "| scene | method | spp | paths | wall s | paths/s | load | others |",
         "|---|---|---|---|---|---|---|---|",
@@ -510,7 +434,7 @@ def report(res: dict, rendered_again: bool = False) -> str:
     for r in res["throughput"]["pt"]:
         lines.append(
             f"| {r['scene']} | `{r['method']}` | {r['spp']} | {r['paths']} | {r['wall_s']:.2f} | "
-            f"{r['paths_per_s']:,.0f} | {_load(r)} |"
+            f"{r['paths_per_s']:,.0f} | {load_cell(r)} |"
         )
     lines += [
         "",
@@ -524,7 +448,7 @@ def report(res: dict, rendered_again: bool = False) -> str:
     for r in res["throughput"]["pssmlt"]:
         lines.append(
             f"| {r['scene']} | `{r['method']}` | {r['mutations']} | {r['pssmlt_wall_s']:.2f} | "
-            f"{r['mutations_per_s']:,.0f} | {r['acceptance']:.3f} | {_load(r)} |"
+            f"{r['mutations_per_s']:,.0f} | {r['acceptance']:.3f} | {load_cell(r)} |"
         )
     seeds = res["seeds"]
     lines += [

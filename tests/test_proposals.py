@@ -300,6 +300,30 @@ def test_mixture_component_frequencies():
     assert bool((only == 1).all())
 
 
+class CountingWalk(GaussianRandomWalk):
+    """Records the number of chains each call proposes for."""
+
+    def __init__(self, scale):
+        super().__init__(scale)
+        self.calls = []
+
+    def propose(self, x, generator):
+        self.calls.append(x.shape[0])
+        return super().propose(x, generator)
+
+
+def test_mixture_components_propose_only_for_their_chains():
+    kernels = [CountingWalk(0.1), CountingWalk(1.0)]
+    proposed = Mixture(kernels, [0.3, 0.7]).propose(torch.zeros(1000, 2, dtype=f64), gen(24))
+    counts = torch.bincount(proposed.component, minlength=2).tolist()
+    assert [k.calls for k in kernels] == [[counts[0]], [counts[1]]]
+    never = CountingWalk(0.1)
+    Mixture([never, CountingWalk(1.0)], [0.0, 1.0]).propose(torch.zeros(10, 2), gen(25))
+    assert never.calls == []
+    with pytest.raises(ValueError, match="per-chain parameters"):
+        Mixture([GaussianRandomWalk(torch.ones(10)), ExponentialPerturbation()], [0.5, 0.5])
+
+
 class FarAway:
     """An independence distribution centred at 100 on any event shape."""
 

@@ -324,7 +324,7 @@ def test_render_pssmlt_is_reproducible_and_records_acceptance():
 def test_furnace_pssmlt_within_one_percent(method, seed):
     """Radiance 1 everywhere inside the furnace (albedo .5, emission .5: L = .5/(1 − .5))."""
     result = render_pssmlt(
-        furnace(), 4, 4, 64, method, 16, num_chains=512, num_bootstrap=4096, seed=seed
+        furnace(), 16, 16, 64, method, 16, num_chains=1024, num_bootstrap=4096, seed=seed
     )
     exact = 1 - 0.5**17  # 17 emitting vertices x₁ … x₁₇
     assert abs(result.image.mean().item() / exact - 1) < 0.01

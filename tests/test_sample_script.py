@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
+from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import sample as sample_script  # noqa: E402
+from genmcmc.render import tonemap  # noqa: E402
 
 TINY = ["num_chains=8", "num_samples=30", "num_warmup=30", "progress=false"]
 OUTPUTS = {"samples.pt", "summary.csv", "samples.png", "traces.png"}
@@ -73,3 +77,108 @@ def test_cli(tmp_path):
 def test_target_without_a_sampler_uses_hmc(tmp_path):
     result = sample_script.run(compose_sample(TINY), tmp_path)
     assert result["chains"].sampler.name == "hmc"
+
+
+# ----------------------------------------------------------------------------- target=render
+
+RENDER_TINY = [
+    "target=render",
+    "render.width=8",
+    "render.height=6",
+    "render.spp=4",
+    "render.max_depth=3",
+    "render.num_chains=64",
+    "render.num_bootstrap=1024",
+    "progress=false",
+]
+RENDER_OUTPUTS = {"image.npy", "image.pfm", "image.png", "render.json"}
+
+
+def read_pfm(path: Path) -> np.ndarray:
+    data = path.read_bytes()
+    header, width_height, scale, rest = data.split(b"\n", 3)
+    width, height = map(int, width_height.split())
+    assert header == b"PF" and float(scale) < 0  # colour, little-endian
+    return np.frombuffer(rest, "<f4").reshape(height, width, 3)[::-1]
+
+
+@pytest.mark.parametrize("method", ["pt", "pt_mis", "pssmlt"])
+def test_render_writes_hdr_and_tonemapped_images(tmp_path, method):
+    cfg = compose_sample(RENDER_TINY + [f"render.method={method}", "scene=caustic"])
+    result = sample_script.run(cfg, tmp_path)
+    assert RENDER_OUTPUTS <= {p.name for p in tmp_path.iterdir()}
+    image = np.load(tmp_path / "image.npy")
+    assert image.shape == (6, 8, 3) and image.dtype == np.float64
+    np.testing.assert_allclose(read_pfm(tmp_path / "image.pfm"), image, rtol=1e-6)
+    np.testing.assert_array_equal(
+        np.asarray(Image.open(tmp_path / "image.png")), tonemap(torch.from_numpy(image)).numpy()
+    )
+    stats = json.loads((tmp_path / "render.json").read_text())
+    assert stats["scene"] == "caustic" and stats["method"] == method
+    if method == "pssmlt":
+        assert stats["mutations_per_pixel"] == 4 and 0 < stats["acceptance"] < 1
+        assert result["stats"]["num_mutations"] == 64 * 3  # ceil(8·6·4 / 64) steps
+    else:
+        assert stats["paths_per_pixel"] == 4
+
+
+def test_render_pssmlt_proposal_from_the_config(tmp_path, monkeypatch):
+    seen = {}
+    real = sample_script.render_pssmlt
+
+    def spy(*args, sampler, **kwargs):
+        seen["sampler"] = sampler
+        return real(*args, sampler=sampler, **kwargs)
+
+    monkeypatch.setattr(sample_script, "render_pssmlt", spy)
+    overrides = ["render.method=pssmlt", "render.small_step=gaussian", "render.sigma=0.02"]
+    sample_script.run(compose_sample(RENDER_TINY + overrides + ["sampler=mh"]), tmp_path)
+    proposal = seen["sampler"].proposal
+    assert proposal.probs == [0.3, 0.7] and proposal.proposals[1].scale == 0.02
+    assert proposal.proposals[0].distribution.event_shape == (2 + 5 * 3,)  # pt_mis, depth 3
+
+
+@pytest.mark.parametrize(
+    "overrides, error, match",
+    [
+        (["render.method=bdpt"], ValueError, "render.method must be one of"),
+        (["render.dtype=float16"], ValueError, "render.dtype must be one of"),
+        (["render.method=pt", "sampler=mh"], ValueError, "no Markov chain"),
+        (["render.method=pssmlt", "sampler=hmc"], TypeError, "mh"),
+        (["render.small_step=lazy"], ValueError, "small_step must be one of"),
+    ],
+)
+def test_render_bad_options_are_named(tmp_path, overrides, error, match):
+    with pytest.raises(error, match=match):
+        sample_script.run(compose_sample(RENDER_TINY + overrides), tmp_path)
+
+
+def test_render_time_limit(tmp_path):
+    cfg = compose_sample(
+        RENDER_TINY + ["render.method=pt", "render.spp=100000", "render.time_limit_s=0.5"]
+    )
+    stats = sample_script.run(cfg, tmp_path)["stats"]
+    assert 1 <= stats["paths_per_pixel"] < 100000
+
+
+def test_render_cli(tmp_path):
+    result = subprocess.run(
+        [
+            sys.executable,
+            "sample.py",
+            *RENDER_TINY,
+            "scene=furnace",
+            "sampler=mh",
+            "render.method=pssmlt",
+            "render.spp=64",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert RENDER_OUTPUTS <= {p.name for p in tmp_path.iterdir()}
+    image = np.load(tmp_path / "image.npy")
+    assert abs(image.mean() / (1 - 0.5**4) - 1) < 0.02  # the furnace's radiance at depth 3

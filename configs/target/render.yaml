@@ -17,7 +17,7 @@ render:
   time_limit_s: null      # stop at this wall-clock budget (seconds), for equal-time comparisons
   dtype: float64          # smallpt's radius-1e5 walls need float64
   batch_paths: 65536      # pt, pt_mis and the bootstrap: paths traced at once
-  num_chains: 16384       # pssmlt: parallel chains
+  num_chains: 4096        # pssmlt: parallel chains (≤ num_bootstrap / 32: see docs/render.md)
   num_bootstrap: 131072   # pssmlt: uniform paths estimating b = E[luminance] and the starts
   # pssmlt's mh proposal when the sampler config has none (Kelemen et al. 2002):
   large_step_prob: 0.3    # independent uniform u

@@ -27,8 +27,15 @@ The pieces, each usable alone:
   the acceptance statistics, and stops at a wall-clock budget.
 - :func:`render_pssmlt`: all of the above as one call, returning a :class:`PSSMLTResult`.
 
-The large steps are independent uniform samples, so their luminances also refine ``b``:
-the image uses ``b`` over the bootstrap and every large-step proposal.
+The large steps are independent uniform samples. By default they also count as ordinary
+Monte Carlo samples, combined with the chains' by the balance heuristic (Kelemen et al.'s
+weights, :class:`ExpectedValueSplatter`), which keeps dim regions from depending on rare
+visits; with plain weights their luminances instead refine ``b`` for the final scaling.
+
+Many chains make each step one large batch of Ψ (the point of a vectorised PSSMLT), but the
+starts are a resample of the bootstrap, and a rare very bright bootstrap path (a caustic) is
+copied into about ``C · I/ΣI`` chains that then splat into the same few pixels: keep
+``num_chains ≲ num_bootstrap / 32`` (the defaults: 4096 and 131072; docs/render.md).
 """
 
 from __future__ import annotations
@@ -222,16 +229,26 @@ def bootstrap(
 
 class ExpectedValueSplatter:
     """The ``sample()`` callback of PSSMLT: after every ``mh`` step, splats the current state
-    with weight ``(1 − a) / I(x)`` and the proposal with ``a / I(y)`` into an unnormalised
-    image, keeps the chains' colours in step with their states, and tallies acceptance, large
-    steps and their luminance (all on the device). Returns ``True`` (stop) once
-    ``time_limit_s`` seconds have passed since construction.
+    ``x`` and the proposal ``y`` into an image, keeps the chains' colours in step with their
+    states, and tallies acceptance, large steps and their luminance (all on the device).
+    Returns ``True`` (stop) once ``time_limit_s`` seconds have passed since construction.
+
+    Weights, with ``b₀`` the bootstrap's normalisation and ``a`` the acceptance probability:
+
+    - plain (``large_step_prob=0``): ``(1 − a) / (I(x)/b₀)`` and ``a / (I(y)/b₀)``;
+    - combined (``large_step_prob = p_L > 0``; Kelemen et al. 2002): the large steps are also
+      ordinary uniform Monte Carlo samples, combined with the chain's samples (density
+      ``I/b``) by the balance heuristic: ``(1 − a) / (I(x)/b₀ + p_L)`` and
+      ``(a + 1{large step}) / (I(y)/b₀ + p_L)``. Dim regions, which the chains visit
+      rarely, then converge like path tracing.
 
     Args:
         target: the :class:`PrimarySampleTarget` that ``mh`` samples.
         start: the chains' initial ``u [C, n]`` (e.g. :attr:`Bootstrap.starts`).
+        normalization: ``b₀``, e.g. :attr:`Bootstrap.normalization`.
         large_step: the proposal component of the large steps
             (:func:`large_step_component`), or ``None`` when there are none.
+        large_step_prob: ``p_L`` to combine the large steps, or 0.
         time_limit_s: wall-clock budget, or ``None``.
     """
 
@@ -239,12 +256,22 @@ class ExpectedValueSplatter:
         self,
         target: PrimarySampleTarget,
         start: Tensor,
+        normalization: Tensor | float = 1.0,
         large_step: int | None = 0,
+        large_step_prob: float = 0.0,
         time_limit_s: float | None = None,
     ):
         if time_limit_s is not None and not time_limit_s > 0:
             raise ValueError(f"time_limit_s must be > 0 or None, got {time_limit_s!r}")
+        if not 0 <= large_step_prob <= 1 or (large_step_prob > 0 and large_step is None):
+            raise ValueError(
+                f"large_step_prob must be in [0, 1] and needs a large_step component; got "
+                f"{large_step_prob!r} with large_step={large_step!r}"
+            )
+        if not float(normalization) > 0:
+            raise ValueError(f"normalization must be > 0, got {float(normalization)!r}")
         self.target, self.large_step, self.time_limit_s = target, large_step, time_limit_s
+        self.normalization, self.large_step_prob = float(normalization), float(large_step_prob)
         tracer = target.tracer
         self.width, self.height = tracer.width, tracer.height
         current = target.evaluate(start)
@@ -264,27 +291,32 @@ class ExpectedValueSplatter:
     def num_chains(self) -> int:
         return self.lum.shape[0]
 
+    def _add(self, pos: Tensor, rgb: Tensor, count: Tensor, lum: Tensor) -> None:
+        """Splat ``rgb · count / (lum/b₀ + p_L)``; nothing where ``count`` is 0."""
+        density = lum / self.normalization + self.large_step_prob
+        some = count > 0  # count = 0 where I = 0 or log I is NaN: never divide there
+        weight = torch.where(some, count / torch.where(some, density, 1.0), 0.0)
+        values = torch.where(some.unsqueeze(-1), rgb * weight.unsqueeze(-1), 0.0)
+        self.splat.index_add_(0, pixel_index(pos, self.width, self.height), values)
+
     def __call__(self, step: int, state, info) -> bool:
         y = self.target.last
         if y is None or y.u.shape != state.position.shape:
             raise RuntimeError("ExpectedValueSplatter needs the target's last evaluation (mh)")
         a = info.accept_prob.to(self.lum.dtype)
-        light = a > 0  # a = 0 where I(y) = 0 or log I(y) is NaN: nothing to splat
-        w_x = ((1 - a) / self.lum).unsqueeze(-1)
-        w_y = torch.where(light, a / torch.where(light, y.luminance, 1.0), 0.0).unsqueeze(-1)
-        self.splat.index_add_(0, pixel_index(self.pos, self.width, self.height), self.rgb * w_x)
-        rgb_y = torch.where(light.unsqueeze(-1), y.rgb * w_y, 0.0)
-        self.splat.index_add_(0, pixel_index(y.pos, self.width, self.height), rgb_y)
+        if self.large_step is None:
+            large = torch.zeros_like(info.accepted)
+        else:
+            large = info.proposal_component == self.large_step
+        self._add(self.pos, self.rgb, 1 - a, self.lum)
+        count_y = a + large.to(a.dtype) if self.large_step_prob > 0 else a
+        self._add(y.pos, y.rgb, torch.where(y.luminance > 0, count_y, 0.0), y.luminance)
 
         moved = info.accepted.unsqueeze(-1)
         self.pos = torch.where(moved, y.pos, self.pos)
         self.rgb = torch.where(moved, y.rgb, self.rgb)
         self.lum = torch.where(info.accepted, y.luminance, self.lum)
 
-        if self.large_step is None:
-            large = torch.zeros_like(info.accepted)
-        else:
-            large = info.proposal_component == self.large_step
         self.num_steps += 1
         self.accept_sum += a.double().sum()
         self.large_accept_sum += torch.where(large, a, 0.0).double().sum()
@@ -293,20 +325,24 @@ class ExpectedValueSplatter:
         elapsed = time.perf_counter() - self.start_time
         return self.time_limit_s is not None and elapsed >= self.time_limit_s
 
-    def image(self, normalization: Tensor | float) -> Tensor:
-        """The linear HDR image ``[H, W, 3]``: ``splat · b · W·H / M``."""
+    def image(self, normalization: Tensor | float | None = None) -> Tensor:
+        """The linear HDR image ``[H, W, 3]``: ``splat · W·H / M``; for plain weights
+        ``normalization`` may replace ``b₀`` by a better estimate of ``b``."""
         mutations = self.num_steps * self.num_chains
         if mutations == 0:
             raise ValueError("no mutations were made; nothing to normalise")
-        scale = torch.as_tensor(normalization, dtype=self.splat.dtype) * (
-            self.width * self.height / mutations
-        )
+        scale = self.width * self.height / mutations
+        if normalization is not None:
+            if self.large_step_prob > 0:
+                raise ValueError("combined weights fix b at b₀; pass no normalization")
+            scale = scale * float(normalization) / self.normalization
         return (self.splat * scale).view(self.height, self.width, 3)
 
 
 class PSSMLTResult(NamedTuple):
     image: Tensor  # [H, W, 3] linear HDR image
     normalization: Tensor  # [] b̂ over the bootstrap and the large-step proposals
+    bootstrap_time: float  # seconds spent in the bootstrap
     bootstrap_normalization: Tensor  # [] b̂ from the bootstrap alone
     bootstrap_stderr: Tensor  # [] its standard error
     acceptance: float  # mean acceptance probability, all steps
@@ -325,7 +361,7 @@ def render_pssmlt(
     max_depth: int = 16,
     *,
     sampler: MH | None = None,
-    num_chains: int = 1 << 14,
+    num_chains: int = 1 << 12,
     num_bootstrap: int = 1 << 17,
     seed: int | torch.Generator | None = None,
     device: torch.device | str | None = None,
@@ -333,6 +369,7 @@ def render_pssmlt(
     time_limit_s: float | None = None,
     progress: bool = False,
     batch_paths: int = 1 << 16,
+    combine_large_steps: bool = True,
 ) -> PSSMLTResult:
     """Render ``[H, W, 3]`` with PSSMLT: ``spp`` mutations per pixel on average
     (``W·H·spp / num_chains`` ``mh`` steps per chain, rounded up) over Ψ of ``method``
@@ -346,6 +383,10 @@ def render_pssmlt(
             normalised by the mutations actually made.
         progress: ``sample()``'s progress bar.
         batch_paths: bootstrap paths traced at once.
+        combine_large_steps: weigh the splats as Kelemen et al. (the large steps also count
+            as uniform Monte Carlo samples; see :class:`ExpectedValueSplatter`); ``False``:
+            plain expected-value weights, the image scaled by ``b̂`` over the bootstrap and
+            the large steps.
     """
     if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
         raise ValueError(f"dtype must be a floating torch.dtype, got {dtype!r}")
@@ -378,6 +419,7 @@ def render_pssmlt(
         dtype=dtype,
         batch_paths=batch_paths,
     )
+    bootstrap_time = time.perf_counter() - start_time
     budget = None
     if time_limit_s is not None:
         budget = time_limit_s - (time.perf_counter() - start_time)
@@ -387,7 +429,13 @@ def render_pssmlt(
                 f"{time_limit_s}; lower num_bootstrap or raise the limit"
             )
     large_step = large_step_component(sampler.proposal)
-    splatter = ExpectedValueSplatter(target, boot.starts, large_step, budget)
+    large_step_prob = 0.0
+    if combine_large_steps and large_step is not None:
+        probs = getattr(sampler.proposal, "probs", [1.0])
+        large_step_prob = probs[large_step]
+    splatter = ExpectedValueSplatter(
+        target, boot.starts, boot.normalization, large_step, large_step_prob, budget
+    )
     num_steps = math.ceil(width * height * spp / num_chains)
     sample(
         target,
@@ -406,8 +454,9 @@ def render_pssmlt(
     mutations = splatter.num_steps * num_chains
     num_large = splatter.num_large.item()
     return PSSMLTResult(
-        image=splatter.image(normalization),
+        image=splatter.image(None if large_step_prob > 0 else normalization),
         normalization=normalization,
+        bootstrap_time=bootstrap_time,
         bootstrap_normalization=boot.normalization,
         bootstrap_stderr=boot.stderr,
         acceptance=splatter.accept_sum.item() / mutations,

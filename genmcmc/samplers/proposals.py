@@ -91,10 +91,12 @@ class ExponentialPerturbation(Proposal):
         self.s1, self.s2 = s1, s2
 
     def propose(self, x: Tensor, generator: torch.Generator) -> Proposed:
-        u = torch.rand((2, *x.shape), generator=generator, device=x.device, dtype=x.dtype)
-        offset = self.s2 * torch.exp(-math.log(self.s2 / self.s1) * u[0])
-        sign = torch.where(u[1] < 0.5, -1.0, 1.0).to(x.dtype)
-        return self._symmetric(wrap_unit(x + sign * offset))
+        # One uniform per coordinate: its first half picks the sign, and 2u mod 1 (uniform
+        # and independent of the sign) the log-uniform magnitude.
+        u = 2 * torch.rand(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+        negative = u < 1
+        offset = self.s2 * torch.exp(-math.log(self.s2 / self.s1) * (u - (~negative).to(u)))
+        return self._symmetric(wrap_unit(torch.where(negative, x - offset, x + offset)))
 
     def __repr__(self) -> str:
         return f"ExponentialPerturbation(s1={self.s1}, s2={self.s2})"
@@ -146,7 +148,11 @@ class Mixture(Proposal):
     """Each chain picks component ``k`` with probability ``probs[k]``, independently of its
     state, and uses that component's kernel and Hastings correction. Each component leaves the
     target invariant, so the state-independent mixture does too (Tierney 1994). For PSSMLT:
-    ``Mixture([Independence(Uniform(...)), ExponentialPerturbation()], [0.3, 0.7])``."""
+    ``Mixture([Independence(Uniform(...)), ExponentialPerturbation()], [0.3, 0.7])``.
+
+    Each component proposes only for the chains that picked it (splitting the chains is one
+    host sync per step on CUDA); per-chain tensors in a component (a ``[C]`` scale) are not
+    supported, as the component sees a subset of the chains."""
 
     def __init__(self, proposals: Sequence[Proposal], probs: Sequence[float]):
         if len(proposals) == 0 or len(proposals) != len(probs):
@@ -158,6 +164,14 @@ class Mixture(Proposal):
             check_probability("mixture probability", p)
         if abs(sum(probs) - 1.0) > 1e-6:
             raise ValueError(f"mixture probabilities must sum to 1; got {list(probs)}")
+        for p in proposals:
+            scale = getattr(p, "scale", None)
+            if isinstance(scale, Tensor) and scale.ndim > 0:
+                raise ValueError(
+                    f"a Mixture component sees only the chains that picked it, so it cannot "
+                    f"have per-chain parameters; {p!r} has a scale of shape "
+                    f"{tuple(scale.shape)}"
+                )
         self.proposals, self.probs = list(proposals), [float(p) for p in probs]
         self.symmetric = all(p.symmetric for p in self.proposals)
         self._cumulative = torch.tensor(self.probs, dtype=torch.float64).cumsum(0)[:-1]
@@ -165,15 +179,16 @@ class Mixture(Proposal):
     def propose(self, x: Tensor, generator: torch.Generator) -> Proposed:
         u = torch.rand(x.shape[0], generator=generator, device=x.device, dtype=torch.float64)
         component = torch.searchsorted(self._cumulative.to(x.device), u, right=True)
-        draws = [p.propose(x, generator) for p in self.proposals]
-        position = torch.stack([d.position for d in draws])  # [K, C, *event]
-        log_correction = torch.stack([d.log_correction for d in draws])  # [K, C]
-        index = component.reshape(1, -1, *([1] * (x.ndim - 1))).expand(1, *x.shape)
-        return Proposed(
-            position.gather(0, index)[0],
-            log_correction.gather(0, component[None])[0],
-            component,
-        )
+        position = torch.empty_like(x)
+        log_correction = torch.zeros(x.shape[0], device=x.device, dtype=x.dtype)
+        for k, proposal in enumerate(self.proposals):
+            chains = (component == k).nonzero().squeeze(1)
+            if chains.numel() == 0:
+                continue
+            draw = proposal.propose(x[chains], generator)
+            position[chains] = draw.position
+            log_correction[chains] = draw.log_correction.to(x.dtype)
+        return Proposed(position, log_correction, component)
 
     def __repr__(self) -> str:
         return f"Mixture({self.proposals!r}, probs={self.probs})"
