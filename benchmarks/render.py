@@ -52,6 +52,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch (libgomp rea
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
+import inspect  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import platform  # noqa: E402
@@ -544,10 +545,12 @@ def report(res: dict, rendered_again: bool = False) -> str:
 
 
 def _chains(meta: dict) -> str:
-    nc, nb = meta["num_chains"], meta["num_bootstrap"]
-    return (
-        f"num_chains={nc if nc is not None else '16384 (default)'}, "
-        f"num_bootstrap={nb if nb is not None else '131072 (default)'}"
+    defaults = inspect.signature(render_pssmlt).parameters
+    return ", ".join(
+        f"{key}={meta[key]}"
+        if meta[key] is not None
+        else f"{key}={defaults[key].default} (default)"
+        for key in ("num_chains", "num_bootstrap")
     )
 
 

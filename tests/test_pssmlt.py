@@ -395,3 +395,21 @@ def test_pssmlt_image_equals_path_tracing(monkeypatch, path_traced):
 def test_pssmlt_agreement_negative_control(monkeypatch, path_traced):
     report = agreement(monkeypatch, path_traced, beta=0.0)  # uniform on lit paths
     assert report["z2"] > report["limit"], report
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_pssmlt_on_cuda():
+    result = render_pssmlt(
+        furnace(),
+        8,
+        8,
+        64,
+        "pt_mis",
+        4,
+        num_chains=256,
+        num_bootstrap=2048,
+        seed=0,
+        device="cuda",
+    )
+    assert result.image.device.type == "cuda"
+    assert abs(result.image.mean().item() / (1 - 0.5**5) - 1) < 0.02

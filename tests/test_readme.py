@@ -21,3 +21,5 @@ def test_readme_example_runs(index):
     exec(compile(BLOCKS[index], f"README.md example {index}", "exec"), namespace)
     if "mean" in namespace:  # the streaming example: its running mean is near the exact 0
         assert namespace["mean"].abs().max() < 2.0
+    if "result" in namespace:  # PSSMLT in the furnace: radiance 1 (up to 1 − 0.5^17)
+        assert abs(namespace["result"].image.mean().item() - 1) < 0.03
