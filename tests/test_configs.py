@@ -54,10 +54,21 @@ def test_noise_conditional_annealing_from_overrides():
     assert instantiate(cfg.sampler).mode == "noise_conditional"
 
 
-@pytest.mark.parametrize("name", group("target"))
+@pytest.mark.parametrize("name", [t for t in group("target") if t != "render"])
 def test_target_config_instantiates(name):
     target = instantiate(compose_sample([f"target={name}"]).target)
     assert callable(target.log_prob) and len(target.event_shape) == 1
+
+
+@pytest.mark.parametrize("scene", group("scene"))
+def test_render_target_config_composes_with_every_scene(scene):
+    """target=render (a global package) brings the scene group and the render.* options;
+    sample.py renders instead of sampling a `target` node."""
+    cfg = compose_sample(["target=render", f"scene={scene}", "render.method=pt"])
+    assert "target" not in cfg and cfg.render.method == "pt"
+    assert instantiate(cfg.scene).name == scene
+    assert set(cfg.render) >= {"method", "integrand", "spp", "time_limit_s", "num_chains"}
+    assert "render" not in compose_sample([]) and "scene" not in compose_sample([])
 
 
 def test_unknown_keys_are_rejected():
