@@ -20,7 +20,6 @@ file is written (the markers are appended if absent); the rest of the file belon
 from __future__ import annotations
 
 import argparse
-import contextlib
 import datetime
 import math
 import os
@@ -35,7 +34,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import torch
-from report import write_block
+from report import loadavg, machine, write_block
 from torch import Tensor, nn
 
 from genmcmc.optim import PSGLD, SGHMC, SGLD
@@ -318,17 +317,6 @@ def profile_table(cfg: SimpleNamespace, rows: int = 8) -> list[str]:
 # --- report ------------------------------------------------------------------------------
 
 
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    with contextlib.suppress(OSError):
-        cpuinfo = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = next((s.split(":", 1)[1].strip() for s in cpuinfo if s.startswith("model name")), cpu)
-    return (
-        f"{cpu}, {os.cpu_count()} logical cores ({len(os.sched_getaffinity(0))} usable), "
-        f"torch threads {torch.get_num_threads()} (inter-op {torch.get_num_interop_threads()})"
-    )
-
-
 def git_revision() -> str:
     env = dict(os.environ, GIT_OPTIONAL_LOCKS="0")  # read only
 
@@ -338,10 +326,6 @@ def git_revision() -> str:
 
     revision = git("rev-parse", "--short", "HEAD") or "unknown"
     return revision + (" + uncommitted changes" if git("status", "--porcelain", "-uno") else "")
-
-
-def loadavg() -> str:
-    return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def ms(seconds: float) -> str:

@@ -58,7 +58,6 @@ import math  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -66,6 +65,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from torch import Tensor  # noqa: E402
 
+from genmcmc.io import atomic_write  # noqa: E402
 from genmcmc.render import get_scene, render, render_pssmlt, tonemap  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -164,19 +164,7 @@ def pssmlt_throughput(method: str, cfg: argparse.Namespace) -> dict:
 
 
 def _save_npz(path: Path, **arrays) -> None:
-    """``np.savez`` through a temporary file in the same folder, then ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda tmp: np.savez(tmp, **arrays))
 
 
 def reference(cfg: argparse.Namespace) -> tuple[Tensor, Tensor, dict]:

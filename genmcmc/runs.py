@@ -1,5 +1,6 @@
 """What ``train.py`` and ``sample.py`` share: building a model from a run config, drawing
-samples through ``trainer.predict``, and writing a run's samples, image grid and metrics."""
+samples through ``trainer.predict``, writing a run's samples, image grid and metrics, and the
+atomic checkpoint plugin of the trainer configs."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import Any
 import torch
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import BasePredictionWriter
+from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 from torchvision.utils import save_image
@@ -22,6 +24,7 @@ from genmcmc.models.base import GenerativeModel, SampleRequests
 from genmcmc.viz import plot_samples
 
 __all__ = [
+    "AtomicCheckpointIO",
     "SampleWriter",
     "build_model",
     "data_info",
@@ -183,3 +186,14 @@ def write_json(obj: dict, path: str | Path) -> Path:
     """``obj`` as indented JSON, atomically."""
     text = json.dumps(obj, indent=2, sort_keys=True) + "\n"
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning checkpoint I/O that writes local checkpoints through :func:`atomic_save`, so a
+    kill during ``save_checkpoint`` leaves the previous ``last.ckpt`` intact (Lightning's own
+    writer overwrites the file in place). Remote (``scheme://``) paths use Lightning's."""
+
+    def save_checkpoint(self, checkpoint: dict, path, storage_options=None) -> None:
+        if storage_options is not None or "://" in str(path):
+            return super().save_checkpoint(checkpoint, path, storage_options)
+        atomic_save(checkpoint, path)

@@ -5,6 +5,7 @@ images and errors."""
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -436,6 +437,11 @@ def test_image_writers(tmp_path):
     assert raw.startswith(header)
     pfm = np.frombuffer(raw[len(header) :], dtype="<f4").reshape(3, 5, 3)[::-1]
     np.testing.assert_array_equal(pfm, image.numpy().astype(np.float32))
+    # Written atomically: no temporary file left behind, the usual file mode (not mkstemp's).
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npy", "a.pfm", "a.png"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert all((p.stat().st_mode & 0o777) == 0o666 & ~umask for p in tmp_path.iterdir())
 
 
 # ----------------------------------------------------------------------------- errors

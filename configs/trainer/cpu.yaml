@@ -1,4 +1,4 @@
-# Lightning Trainer on the CPU; checkpoints are written atomically (genmcmc.io.AtomicCheckpointIO).
+# Lightning Trainer on the CPU; checkpoints are written atomically (genmcmc.runs.AtomicCheckpointIO).
 _target_: lightning.pytorch.Trainer
 default_root_dir: ${output_dir}
 accelerator: cpu
@@ -15,4 +15,4 @@ deterministic: false
 fast_dev_run: false         # or N: run N batches of train/val once (smoke test)
 enable_progress_bar: true
 plugins:
-  - _target_: genmcmc.io.AtomicCheckpointIO
+  - _target_: genmcmc.runs.AtomicCheckpointIO

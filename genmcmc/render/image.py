@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor
+
+from genmcmc.io import atomic_write
 
 __all__ = [
     "REC709",
@@ -64,28 +64,10 @@ def _array(image: Tensor | np.ndarray) -> np.ndarray:
     return image.detach().cpu().numpy() if isinstance(image, Tensor) else np.asarray(image)
 
 
-def _atomic_write(path: Path, write) -> Path:
-    """Write through a temporary file in the same folder, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def save_npy(path: str | Path, image: Tensor | np.ndarray) -> Path:
     """The linear HDR image ``[H, W, 3]`` as ``.npy`` (its dtype kept)."""
     array = _array(image)
-    return _atomic_write(Path(path), lambda tmp: np.save(tmp, array, allow_pickle=False))
+    return atomic_write(path, lambda tmp: np.save(tmp, array, allow_pickle=False))
 
 
 def save_pfm(path: str | Path, image: Tensor | np.ndarray) -> Path:
@@ -101,7 +83,7 @@ def save_pfm(path: str | Path, image: Tensor | np.ndarray) -> Path:
             f.write(f"PF\n{w} {h}\n-1.0\n".encode("ascii"))
             f.write(np.ascontiguousarray(array[::-1]).tobytes())
 
-    return _atomic_write(Path(path), write)
+    return atomic_write(path, write)
 
 
 def save_png(path: str | Path, image: Tensor | np.ndarray, gamma: float = 2.2) -> Path:
@@ -113,7 +95,7 @@ def save_png(path: str | Path, image: Tensor | np.ndarray, gamma: float = 2.2) -
     if image.dtype != torch.uint8:
         image = tonemap(image, gamma)
     array = _array(image)
-    return _atomic_write(Path(path), lambda tmp: Image.fromarray(array).save(tmp, format="PNG"))
+    return atomic_write(path, lambda tmp: Image.fromarray(array).save(tmp, format="PNG"))
 
 
 def save_image(path: str | Path, image: Tensor | np.ndarray) -> Path:
