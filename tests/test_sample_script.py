@@ -53,23 +53,21 @@ def test_bad_dtype_is_named(tmp_path):
         sample_script.run(compose_sample(TINY + ["dtype=float16"]), tmp_path)
 
 
-def test_cli(tmp_path):
+def run_cli(*overrides: str, out: Path) -> subprocess.CompletedProcess:
+    """``python sample.py <overrides>`` writing into ``out``; asserts exit status 0."""
     result = subprocess.run(
-        [
-            sys.executable,
-            "sample.py",
-            "target=banana",
-            "sampler=hmc",
-            "sampler.step_size=0.2",
-            *TINY,
-            f"hydra.run.dir={tmp_path}",
-        ],
+        [sys.executable, "sample.py", *overrides, f"hydra.run.dir={out}"],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert result.returncode == 0, result.stderr[-2000:]
+    return result
+
+
+def test_cli(tmp_path):
+    result = run_cli("target=banana", "sampler=hmc", "sampler.step_size=0.2", *TINY, out=tmp_path)
     assert OUTPUTS <= {p.name for p in tmp_path.iterdir()}
     assert "ess_bulk" in result.stdout + result.stderr
 
@@ -162,23 +160,8 @@ def test_render_time_limit(tmp_path):
 
 
 def test_render_cli(tmp_path):
-    result = subprocess.run(
-        [
-            sys.executable,
-            "sample.py",
-            *RENDER_TINY,
-            "scene=furnace",
-            "sampler=mh",
-            "render.method=pssmlt",
-            "render.spp=64",
-            f"hydra.run.dir={tmp_path}",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
+    overrides = ["scene=furnace", "sampler=mh", "render.method=pssmlt", "render.spp=64"]
+    run_cli(*RENDER_TINY, *overrides, out=tmp_path)
     assert RENDER_OUTPUTS <= {p.name for p in tmp_path.iterdir()}
     image = np.load(tmp_path / "image.npy")
     assert abs(image.mean() / (1 - 0.5**4) - 1) < 0.02  # the furnace's radiance at depth 3
