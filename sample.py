@@ -150,6 +150,8 @@ def run_render(cfg: DictConfig, out_dir: Path) -> dict:
             sampler=pssmlt_sampler(cfg),
             num_chains=r.num_chains,
             num_bootstrap=r.num_bootstrap,
+            bootstrap_fraction=r.bootstrap_fraction,
+            combine_large_steps=r.combine,
             **common,
         )
         image = result.image

@@ -13,6 +13,7 @@ import torch
 from scipy import stats
 
 from genmcmc.render import (
+    BOOTSTRAP_PER_CHAIN,
     ExpectedValueSplatter,
     PathTracer,
     PrimarySampleTarget,
@@ -192,23 +193,39 @@ def test_detailed_balance_negative_control():
 
 
 def test_bootstrap_normalisation_and_starts():
+    """b̂ and its standard error are the traced paths' mean and sem; the streaming resampling
+    picks every start among them with probability ∝ luminance (z-tests on the brightest)."""
     target = small_target()
-    num = 3000
-    boot = bootstrap(target, num, 50_000, gen(4), batch_paths=1024)
-    u = torch.rand(num, target.tracer.dim, generator=gen(4), dtype=F64)  # the same draws
-    lum = target.evaluate(u).luminance
+    num, chains = 3000, 50_000
+    seen = []
+    boot = bootstrap(
+        target, num, chains, gen(4), batch_paths=1024, on_batch=lambda i, e: seen.append(e)
+    )
+    assert [e.u.shape[0] for e in seen] == [1024, 1024, 952]
+    u = torch.cat([e.u for e in seen])
+    lum = torch.cat([e.luminance for e in seen])
     torch.testing.assert_close(boot.normalization, lum.mean())
     torch.testing.assert_close(boot.stderr, lum.std() / math.sqrt(num))
-    assert boot.num_paths == num and boot.starts.shape == (50_000, target.tracer.dim)
-    # Every start is a bootstrap path, chosen with probability ∝ its luminance.
+    assert boot.num_paths == num and boot.starts.shape == (chains, target.tracer.dim)
     index = torch.cdist(boot.starts, u).argmin(1)
     torch.testing.assert_close(boot.starts, u[index], rtol=0, atol=0)
     counts = torch.bincount(index, minlength=num).double()
     p = lum / lum.sum()
     assert counts[p == 0].sum() == 0
     top = p.argsort(descending=True)[:20]  # the brightest paths: enough draws for a z-test
-    z = (counts[top] - 50_000 * p[top]) / (50_000 * p[top] * (1 - p[top])).sqrt()
+    z = (counts[top] - chains * p[top]) / (chains * p[top] * (1 - p[top])).sqrt()
     assert z.abs().max() < 4.5, z
+    # Each batch's share of the starts is its share of the luminance.
+    batch_of = torch.div(index, 1024, rounding_mode="floor")
+    share = torch.stack([lum[k * 1024 : (k + 1) * 1024].sum() for k in range(3)]) / lum.sum()
+    freq = torch.bincount(batch_of, minlength=3).double() / chains
+    assert ((freq - share).abs() < 4.5 * (share * (1 - share) / chains).sqrt()).all()
+
+
+def test_bootstrap_time_limit():
+    target = small_target()
+    boot = bootstrap(target, 1 << 20, 4, gen(0), batch_paths=256, time_limit_s=1e-9)
+    assert boot.num_paths == 256  # one batch, then the limit
 
 
 def test_bootstrap_without_light_is_an_error():
@@ -229,45 +246,59 @@ class FixedProposal(Proposal):
         return self._symmetric(self.y.clone())
 
 
-def test_expected_value_splat_of_one_step():
+@pytest.mark.parametrize("k", [0.0, 0.5])
+def test_expected_value_splat_of_one_step(k):
     target = small_target()
     dim = target.tracer.dim
     pool = torch.rand(4096, dim, generator=gen(5), dtype=F64)
     ev = target.evaluate(pool)
     light = ev.luminance > 0
     x, y = pool[light][:8], torch.cat([pool[light][8:14], pool[~light][:2]])
-    splatter = ExpectedValueSplatter(target, x, large_step=None)
+    splatter = ExpectedValueSplatter(target, k=k, large_step=None)
+    splatter.start(x)
     sample(target, MH(proposal=FixedProposal(y)), x, 1, seed=0, progress=False, callback=splatter)
     fx, fy = target.evaluate(x), target.evaluate(y)
     a = (fy.luminance / fx.luminance).clamp(max=1)
+    assert bool((a[-2:] == 0).all())  # the two dark proposals are rejected
     expected = torch.zeros(12, 3, dtype=F64)
     pixel = pssmlt_module.pixel_index
-    expected.index_add_(0, pixel(fx.pos, 4, 3), fx.rgb * ((1 - a) / fx.luminance)[:, None])
-    w_y = torch.where(a > 0, a / fy.luminance.clamp(min=1e-300), 0.0)
+    expected.index_add_(0, pixel(fx.pos, 4, 3), fx.rgb * ((1 - a) / (fx.luminance + k))[:, None])
+    w_y = torch.where(a > 0, a / (fy.luminance + k).clamp(min=1e-300), 0.0)
     expected.index_add_(0, pixel(fy.pos, 4, 3), fy.rgb * w_y[:, None])
-    torch.testing.assert_close(splatter.splat, expected)
+    torch.testing.assert_close(splatter.chain_splat, expected)
     assert splatter.num_steps == 1 and splatter.num_large.item() == 0
     torch.testing.assert_close(splatter.accept_sum, a.sum())
-    # The chains' colours follow their states: accepted where a = 1 here.
-    assert bool((a[-2:] == 0).all())  # the two dark proposals are rejected
-    image = splatter.image(2.0)
-    torch.testing.assert_close(image, (expected * 2.0 * 12 / 8).view(3, 4, 3))
+    torch.testing.assert_close(splatter.image(2.0), (expected * 2.0 * 12 / 8).view(3, 4, 3))
+    # Uniform samples: weight k / (I + k), normalised by their number.
+    splatter.add_uniform(ev.pos, ev.rgb, ev.luminance)
+    if k == 0:
+        assert splatter.uniform_splat is None  # plain PSSMLT: the chains alone
+        return
+    uniform = torch.zeros(12, 3, dtype=F64)
+    uniform.index_add_(0, pixel(ev.pos, 4, 3), ev.rgb * (k / (ev.luminance + k))[:, None])
+    image = expected * 2.0 / 8 + uniform / 4096
+    torch.testing.assert_close(splatter.image(2.0), (image * 12).view(3, 4, 3))
 
 
 def test_splatter_time_limit_and_errors():
     target = small_target()
     x = bootstrap(target, 1024, 4, gen(6)).starts
-    splatter = ExpectedValueSplatter(target, x, time_limit_s=1e-9)
+    splatter = ExpectedValueSplatter(target, time_limit_s=1e-9)
+    splatter.start(x)
     time.sleep(0.01)
     proposal = pssmlt_proposal(target.tracer.dim)
     chains = sample(target, MH(proposal=proposal), x, 50, seed=0, progress=False, callback=splatter)
     assert chains.num_steps == 1 and splatter.num_steps == 1
     with pytest.raises(ValueError, match="time_limit_s must be > 0"):
-        ExpectedValueSplatter(target, x, time_limit_s=0)
+        ExpectedValueSplatter(target, time_limit_s=0)
+    with pytest.raises(ValueError, match="k must be finite and >= 0"):
+        ExpectedValueSplatter(target, k=-1.0)
+    with pytest.raises(RuntimeError, match="start"):
+        ExpectedValueSplatter(target)(0, None, None)
     pool = torch.rand(256, target.tracer.dim, generator=gen(7), dtype=F64)
     dark = pool[target.evaluate(pool).luminance == 0][:1]
     with pytest.raises(ValueError, match="light-carrying"):
-        ExpectedValueSplatter(target, dark)
+        ExpectedValueSplatter(target).start(dark)
 
 
 def test_large_step_component():
@@ -303,8 +334,21 @@ def test_render_pssmlt_errors():
         render_pssmlt(scene, 2, 2, 1, "pt", 2, sampler=object())
     with pytest.raises(ValueError, match="proposal on the unit cube"):
         render_pssmlt(scene, 2, 2, 1, "pt", 2, sampler=MH())
-    with pytest.raises(ValueError, match="used all of time_limit_s"):
-        render_pssmlt(scene, 2, 2, 1, "pt", 2, num_bootstrap=1 << 14, time_limit_s=1e-6)
+    with pytest.raises(ValueError, match="bootstrap_fraction"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, bootstrap_fraction=1.0)
+    with pytest.raises(ValueError, match="time_limit_s"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, time_limit_s=0)
+
+
+def test_render_pssmlt_time_limit():
+    """A budget spent by the first bootstrap batch still gives one step of every chain; the
+    default bootstrap is BOOTSTRAP_PER_CHAIN paths per chain."""
+    kw = dict(num_chains=64, batch_paths=512, seed=0)
+    short = render_pssmlt(smallpt(), 4, 3, 1 << 20, "pt", 2, time_limit_s=1e-6, **kw)
+    assert short.num_bootstrap == 512 and short.num_mutations == 64
+    assert bool(torch.isfinite(short.image).all())
+    full = render_pssmlt(smallpt(), 4, 3, 16, "pt", 2, **kw)
+    assert full.num_bootstrap == BOOTSTRAP_PER_CHAIN * 64 and full.mutations_per_pixel == 16
 
 
 def test_render_pssmlt_is_reproducible_and_records_acceptance():

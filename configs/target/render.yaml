@@ -17,8 +17,10 @@ render:
   time_limit_s: null      # stop at this wall-clock budget (seconds), for equal-time comparisons
   dtype: float64          # smallpt's radius-1e5 walls need float64
   batch_paths: 65536      # pt, pt_mis and the bootstrap: paths traced at once
-  num_chains: 4096        # pssmlt: parallel chains (≤ num_bootstrap / 32: see docs/render.md)
-  num_bootstrap: 131072   # pssmlt: uniform paths estimating b = E[luminance] and the starts
+  num_chains: 4096        # pssmlt: parallel chains
+  num_bootstrap: null     # pssmlt: uniform paths for b = E[luminance] and the starts (null: 128 per chain)
+  bootstrap_fraction: 0.25  # pssmlt with time_limit_s: the bootstrap stops at this share of it
+  combine: true           # pssmlt: also splat the bootstrap and large steps as uniform samples (MIS)
   # pssmlt's mh proposal when the sampler config has none (Kelemen et al. 2002):
   large_step_prob: 0.3    # independent uniform u
   small_step: kelemen     # kelemen: exponential perturbation in [s1, s2]; gaussian: sigma

@@ -17,6 +17,7 @@ from .integrators import (
 )
 from .materials import Material, dielectric, diffuse_direction, reflect, schlick
 from .pssmlt import (
+    BOOTSTRAP_PER_CHAIN,
     Bootstrap,
     ExpectedValueSplatter,
     PrimarySampleTarget,
@@ -30,6 +31,7 @@ from .scene import Scene, SceneTensors, Sphere
 from .scenes import SCENES, caustic, furnace, get_scene, smallpt
 
 __all__ = [
+    "BOOTSTRAP_PER_CHAIN",
     "Bootstrap",
     "Camera",
     "ExpectedValueSplatter",

@@ -27,21 +27,24 @@ The pieces, each usable alone:
   the acceptance statistics, and stops at a wall-clock budget.
 - :func:`render_pssmlt`: all of the above as one call, returning a :class:`PSSMLTResult`.
 
-The large steps are independent uniform samples. By default they also count as ordinary
-Monte Carlo samples, combined with the chains' by the balance heuristic (Kelemen et al.'s
-weights, :class:`ExpectedValueSplatter`), which keeps dim regions from depending on rare
-visits; with plain weights their luminances instead refine ``b`` for the final scaling.
+The bootstrap's paths and the large steps are independent uniform samples. By default they
+are also splatted as ordinary Monte Carlo samples and combined with the chains' by the
+balance heuristic (a generalisation of Kelemen et al.'s weights,
+:class:`ExpectedValueSplatter`), so the bootstrap is not wasted and dim regions, which the
+chains rarely visit, converge like path tracing.
 
 Many chains make each step one large batch of Ψ (the point of a vectorised PSSMLT), but the
 starts are a resample of the bootstrap, and a rare very bright bootstrap path (a caustic) is
-copied into about ``C · I/ΣI`` chains that then splat into the same few pixels: keep
-``num_chains ≲ num_bootstrap / 32`` (the defaults: 4096 and 131072; docs/render.md).
+copied into about ``C · I/ΣI`` chains that splat into the same few pixels for the whole run:
+the bootstrap must be much larger than the number of chains (default
+``BOOTSTRAP_PER_CHAIN = 128`` paths per chain; docs/render.md).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -63,6 +66,7 @@ from .integrators import PathTracer, _check_int
 from .scene import Scene
 
 __all__ = [
+    "BOOTSTRAP_PER_CHAIN",
     "SMALL_STEPS",
     "PrimarySampleTarget",
     "Evaluation",
@@ -74,6 +78,13 @@ __all__ = [
     "PSSMLTResult",
     "render_pssmlt",
 ]
+
+BOOTSTRAP_PER_CHAIN = 128
+"""Default bootstrap paths per chain (docs/render.md: duplicated starts)."""
+
+STEP_OVERHEAD = 1.3
+"""An ``mh`` step's time over one Ψ of the chains (proposal, acceptance, splats): only used
+to plan the sample counts of a time-limited run, which set the combination's weights."""
 
 SMALL_STEPS = ("kelemen", "gaussian")
 """Small-step kernels: Kelemen's exponential perturbation, or a wrapped Gaussian."""
@@ -181,7 +192,7 @@ class Bootstrap(NamedTuple):
     stderr: Tensor  # [] its Monte Carlo standard error
     starts: Tensor  # [C, n] chain starts, drawn ∝ luminance from the bootstrap paths
     luminance_sum: Tensor  # [] Σ I(u_i) (to pool with the large steps)
-    num_paths: int  # N
+    num_paths: int  # N, the paths traced (fewer than asked when the time limit struck)
 
 
 def bootstrap(
@@ -193,96 +204,129 @@ def bootstrap(
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float64,
     batch_paths: int = 1 << 16,
+    time_limit_s: float | None = None,
+    on_batch: Callable[[int, Evaluation], None] | None = None,
 ) -> Bootstrap:
-    """Trace ``num_paths`` uniform primary samples: ``b̂ = mean I(u_i)`` and ``num_chains``
-    starts resampled with probabilities ``I(u_i) / Σ I`` (with replacement).
+    """Trace ``num_paths`` uniform primary samples in batches: ``b̂ = mean I(u_i)`` and
+    ``num_chains`` starts drawn with probabilities ``I(u_i) / Σ I`` (with replacement),
+    streaming — each start switches to a path of the new batch with probability
+    ``batch's Σ I / running Σ I`` — so only ``[C, n]`` starts are kept.
 
-    Raises ``ValueError`` when no bootstrap path carries light."""
+    ``time_limit_s`` stops after the first batch that ends past it; ``on_batch(index,
+    evaluation)`` sees every batch (PSSMLT splats them as uniform samples). Raises
+    ``ValueError`` when no bootstrap path carries light."""
     _check_int(num_paths, "num_bootstrap")
     _check_int(num_chains, "num_chains")
     tracer = target.tracer
-    kept_u, kept_lum = [], []
+    start_time = time.perf_counter()
+    starts = torch.zeros(num_chains, tracer.dim, device=device, dtype=dtype)
     total = torch.zeros((), device=device, dtype=torch.float64)
     total_sq = torch.zeros_like(total)
-    for start in range(0, num_paths, batch_paths):
-        m = min(batch_paths, num_paths - start)
+    done = 0
+    for index, first in enumerate(range(0, num_paths, batch_paths)):
+        m = min(batch_paths, num_paths - first)
         u = torch.rand(m, tracer.dim, generator=generator, device=device, dtype=dtype)
-        lum = target.evaluate(u).luminance
-        total += lum.double().sum()
-        total_sq += lum.double().square().sum()
-        light = lum > 0
-        kept_u.append(u[light])
-        kept_lum.append(lum[light].double())
-    lum = torch.cat(kept_lum)
-    if lum.numel() == 0:
+        evaluation = target.evaluate(u)
+        lum = evaluation.luminance.double()
+        batch_sum = lum.sum()
+        total += batch_sum
+        total_sq += lum.square().sum()
+        switch = torch.rand(num_chains, generator=generator, device=device, dtype=torch.float64)
+        switch = switch * total < batch_sum  # P = batch Σ I / running Σ I (0/0: no switch)
+        cdf = lum.cumsum(0)
+        pick = torch.rand(num_chains, generator=generator, device=device, dtype=torch.float64)
+        chosen = torch.searchsorted(cdf, pick * cdf[-1], right=True).clamp(max=m - 1)
+        starts = torch.where(switch.unsqueeze(-1), u[chosen], starts)
+        if on_batch is not None:
+            on_batch(index, evaluation)
+        done += m
+        if time_limit_s is not None and time.perf_counter() - start_time >= time_limit_s:
+            break
+    if not total > 0:
         raise ValueError(
-            f"none of the {num_paths} bootstrap paths carries light in {tracer!r}; raise "
+            f"none of the {done} bootstrap paths carries light in {tracer!r}; raise "
             f"num_bootstrap or check the scene's lights"
         )
-    mean = total / num_paths
-    var = (total_sq / num_paths - mean.square()).clamp(min=0) * num_paths / max(num_paths - 1, 1)
-    cdf = lum.cumsum(0)
-    draws = torch.rand(num_chains, generator=generator, device=device, dtype=torch.float64)
-    index = torch.searchsorted(cdf, draws * cdf[-1], right=True).clamp(max=lum.numel() - 1)
-    return Bootstrap(mean, (var / num_paths).sqrt(), torch.cat(kept_u)[index], total, num_paths)
+    mean = total / done
+    var = (total_sq / done - mean.square()).clamp(min=0) * done / max(done - 1, 1)
+    return Bootstrap(mean, (var / done).sqrt(), starts, total, done)
 
 
 class ExpectedValueSplatter:
     """The ``sample()`` callback of PSSMLT: after every ``mh`` step, splats the current state
     ``x`` and the proposal ``y`` into an image, keeps the chains' colours in step with their
     states, and tallies acceptance, large steps and their luminance (all on the device).
-    Returns ``True`` (stop) once ``time_limit_s`` seconds have passed since construction.
+    Returns ``True`` (stop) once ``time_limit_s`` seconds have passed since :meth:`start`.
 
-    Weights, with ``b₀`` the bootstrap's normalisation and ``a`` the acceptance probability:
+    Two strategies estimate the image, combined by fixed weights that sum to one (so the sum
+    is consistent whatever ``k`` is; Veach 1997, ch. 9):
 
-    - plain (``large_step_prob=0``): ``(1 − a) / (I(x)/b₀)`` and ``a / (I(y)/b₀)``;
-    - combined (``large_step_prob = p_L > 0``; Kelemen et al. 2002): the large steps are also
-      ordinary uniform Monte Carlo samples, combined with the chain's samples (density
-      ``I/b``) by the balance heuristic: ``(1 − a) / (I(x)/b₀ + p_L)`` and
-      ``(a + 1{large step}) / (I(y)/b₀ + p_L)``. Dim regions, which the chains visit
-      rarely, then converge like path tracing.
+    - the chains (density ``I/b``), by expected-value splatting: ``x`` with ``(1 − a)`` and
+      ``y`` with ``a`` (``a`` the acceptance probability), each weighted ``1 / (I + k)``,
+      and the sum scaled by ``b̂ · W·H / M`` (``M`` mutations);
+    - uniform samples (density 1): the bootstrap's paths (:meth:`add_uniform`) and the
+      large-step proposals, each weighted ``k / (I + k)``, the sum scaled by
+      ``W·H / (number of uniform samples)``.
+
+    ``k = 0`` is plain PSSMLT (the chains alone); ``k > 0`` is Kelemen et al.'s combination
+    (there ``k = b·p_L``), which lets dim regions, rarely visited by the chains, converge like
+    path tracing. :func:`render_pssmlt` takes the balance heuristic's
+    ``k = b̂ · n_uniform / M`` from the planned sample counts (for a time limit, ``M`` is
+    estimated from the time of one step).
 
     Args:
         target: the :class:`PrimarySampleTarget` that ``mh`` samples.
-        start: the chains' initial ``u [C, n]`` (e.g. :attr:`Bootstrap.starts`).
-        normalization: ``b₀``, e.g. :attr:`Bootstrap.normalization`.
+        k: the weights' constant (``0``: no uniform strategy).
         large_step: the proposal component of the large steps
             (:func:`large_step_component`), or ``None`` when there are none.
-        large_step_prob: ``p_L`` to combine the large steps, or 0.
         time_limit_s: wall-clock budget, or ``None``.
     """
 
     def __init__(
         self,
         target: PrimarySampleTarget,
-        start: Tensor,
-        normalization: Tensor | float = 1.0,
+        k: float = 0.0,
         large_step: int | None = 0,
-        large_step_prob: float = 0.0,
         time_limit_s: float | None = None,
     ):
         if time_limit_s is not None and not time_limit_s > 0:
             raise ValueError(f"time_limit_s must be > 0 or None, got {time_limit_s!r}")
-        if not 0 <= large_step_prob <= 1 or (large_step_prob > 0 and large_step is None):
-            raise ValueError(
-                f"large_step_prob must be in [0, 1] and needs a large_step component; got "
-                f"{large_step_prob!r} with large_step={large_step!r}"
-            )
-        if not float(normalization) > 0:
-            raise ValueError(f"normalization must be > 0, got {float(normalization)!r}")
-        self.target, self.large_step, self.time_limit_s = target, large_step, time_limit_s
-        self.normalization, self.large_step_prob = float(normalization), float(large_step_prob)
-        tracer = target.tracer
-        self.width, self.height = tracer.width, tracer.height
-        current = target.evaluate(start)
+        if not (k >= 0 and math.isfinite(k)):
+            raise ValueError(f"k must be finite and >= 0, got {k!r}")
+        self.target, self.k, self.large_step = target, float(k), large_step
+        self.time_limit_s = time_limit_s
+        self.width, self.height = target.tracer.width, target.tracer.height
+        self.chain_splat: Tensor | None = None
+        self.uniform_splat: Tensor | None = None
+        self.num_uniform = 0
+        self.num_steps = 0
+
+    def _zeros(self, like: Tensor) -> Tensor:
+        return torch.zeros(self.width * self.height, 3, device=like.device, dtype=like.dtype)
+
+    def add_uniform(self, pos: Tensor, rgb: Tensor, lum: Tensor, count: Tensor | None = None):
+        """Splat uniform samples ``pos [N, 2]``, ``rgb [N, 3]``, ``lum [N]`` (those with
+        ``count`` 0, if given, are not samples) with weights ``k / (I + k)``."""
+        if self.k == 0:
+            return
+        if self.uniform_splat is None:
+            self.uniform_splat = self._zeros(rgb)
+        ok = torch.isfinite(lum) & torch.isfinite(rgb).all(-1)
+        if count is not None:
+            ok = ok & (count > 0)
+        weight = self.k / (torch.where(ok, lum, 0.0) + self.k)
+        values = torch.where(ok.unsqueeze(-1), rgb * weight.unsqueeze(-1), 0.0)
+        self.uniform_splat.index_add_(0, pixel_index(pos, self.width, self.height), values)
+        self.num_uniform += int(ok.sum()) if count is None else 0
+
+    def start(self, starts: Tensor) -> None:
+        """The chains' initial ``u [C, n]`` (e.g. :attr:`Bootstrap.starts`); starts the clock."""
+        current = self.target.evaluate(starts)
         if not bool((current.luminance > 0).all()):
             raise ValueError("every chain must start on a light-carrying path (I(u) > 0)")
         self.pos, self.rgb, self.lum = current.pos, current.rgb, current.luminance
-        zeros = torch.zeros((), device=start.device, dtype=torch.float64)
-        self.splat = torch.zeros(
-            self.width * self.height, 3, device=start.device, dtype=start.dtype
-        )
-        self.num_steps = 0
+        self.chain_splat = self._zeros(current.rgb)
+        zeros = torch.zeros((), device=starts.device, dtype=torch.float64)
         self.accept_sum, self.large_accept_sum = zeros.clone(), zeros.clone()
         self.num_large, self.large_luminance_sum = zeros.clone(), zeros.clone()
         self.start_time = time.perf_counter()
@@ -291,15 +335,16 @@ class ExpectedValueSplatter:
     def num_chains(self) -> int:
         return self.lum.shape[0]
 
-    def _add(self, pos: Tensor, rgb: Tensor, count: Tensor, lum: Tensor) -> None:
-        """Splat ``rgb · count / (lum/b₀ + p_L)``; nothing where ``count`` is 0."""
-        density = lum / self.normalization + self.large_step_prob
-        some = count > 0  # count = 0 where I = 0 or log I is NaN: never divide there
-        weight = torch.where(some, count / torch.where(some, density, 1.0), 0.0)
+    def _add_chain(self, pos: Tensor, rgb: Tensor, count: Tensor, lum: Tensor) -> None:
+        """Splat ``rgb · count / (I + k)``; nothing where ``count`` is 0 (I = 0 or NaN)."""
+        some = count > 0
+        weight = torch.where(some, count / torch.where(some, lum + self.k, 1.0), 0.0)
         values = torch.where(some.unsqueeze(-1), rgb * weight.unsqueeze(-1), 0.0)
-        self.splat.index_add_(0, pixel_index(pos, self.width, self.height), values)
+        self.chain_splat.index_add_(0, pixel_index(pos, self.width, self.height), values)
 
     def __call__(self, step: int, state, info) -> bool:
+        if self.chain_splat is None:
+            raise RuntimeError("call ExpectedValueSplatter.start(starts) before sampling")
         y = self.target.last
         if y is None or y.u.shape != state.position.shape:
             raise RuntimeError("ExpectedValueSplatter needs the target's last evaluation (mh)")
@@ -308,9 +353,10 @@ class ExpectedValueSplatter:
             large = torch.zeros_like(info.accepted)
         else:
             large = info.proposal_component == self.large_step
-        self._add(self.pos, self.rgb, 1 - a, self.lum)
-        count_y = a + large.to(a.dtype) if self.large_step_prob > 0 else a
-        self._add(y.pos, y.rgb, torch.where(y.luminance > 0, count_y, 0.0), y.luminance)
+        self._add_chain(self.pos, self.rgb, 1 - a, self.lum)
+        self._add_chain(y.pos, y.rgb, torch.where(y.luminance > 0, a, 0.0), y.luminance)
+        if self.k > 0 and self.large_step is not None:
+            self.add_uniform(y.pos, y.rgb, y.luminance, count=large.to(a.dtype))
 
         moved = info.accepted.unsqueeze(-1)
         self.pos = torch.where(moved, y.pos, self.pos)
@@ -325,24 +371,23 @@ class ExpectedValueSplatter:
         elapsed = time.perf_counter() - self.start_time
         return self.time_limit_s is not None and elapsed >= self.time_limit_s
 
-    def image(self, normalization: Tensor | float | None = None) -> Tensor:
-        """The linear HDR image ``[H, W, 3]``: ``splat · W·H / M``; for plain weights
-        ``normalization`` may replace ``b₀`` by a better estimate of ``b``."""
+    def image(self, normalization: Tensor | float) -> Tensor:
+        """The linear HDR image ``[H, W, 3]``: ``W·H · (b̂ · chains / M + uniform / n_u)``."""
         mutations = self.num_steps * self.num_chains
         if mutations == 0:
             raise ValueError("no mutations were made; nothing to normalise")
-        scale = self.width * self.height / mutations
-        if normalization is not None:
-            if self.large_step_prob > 0:
-                raise ValueError("combined weights fix b at b₀; pass no normalization")
-            scale = scale * float(normalization) / self.normalization
-        return (self.splat * scale).view(self.height, self.width, 3)
+        image = self.chain_splat * (float(normalization) / mutations)
+        num_uniform = self.num_uniform + (int(self.num_large.item()) if self.k > 0 else 0)
+        if self.uniform_splat is not None and num_uniform > 0:
+            image = image + self.uniform_splat / num_uniform
+        return (image * (self.width * self.height)).view(self.height, self.width, 3)
 
 
 class PSSMLTResult(NamedTuple):
     image: Tensor  # [H, W, 3] linear HDR image
     normalization: Tensor  # [] b̂ over the bootstrap and the large-step proposals
     bootstrap_time: float  # seconds spent in the bootstrap
+    num_bootstrap: int  # bootstrap paths traced
     bootstrap_normalization: Tensor  # [] b̂ from the bootstrap alone
     bootstrap_stderr: Tensor  # [] its standard error
     acceptance: float  # mean acceptance probability, all steps
@@ -362,11 +407,12 @@ def render_pssmlt(
     *,
     sampler: MH | None = None,
     num_chains: int = 1 << 12,
-    num_bootstrap: int = 1 << 17,
+    num_bootstrap: int | None = None,
     seed: int | torch.Generator | None = None,
     device: torch.device | str | None = None,
     dtype: torch.dtype = torch.float64,
     time_limit_s: float | None = None,
+    bootstrap_fraction: float = 0.25,
     progress: bool = False,
     batch_paths: int = 1 << 16,
     combine_large_steps: bool = True,
@@ -378,23 +424,33 @@ def render_pssmlt(
     Args:
         sampler: an ``MH`` whose proposal lives on the unit cube; default
             ``MH(proposal=pssmlt_proposal(tracer.dim))``.
+        num_bootstrap: uniform paths for ``b̂`` and the starts; default
+            ``BOOTSTRAP_PER_CHAIN · num_chains`` (a rare bright path is copied into about
+            ``C · I / ΣI`` chains; docs/render.md).
         seed: an int, a generator on ``device``, or ``None``; same seed, same image.
-        time_limit_s: stop at this wall-clock budget (bootstrap included); the image is then
-            normalised by the mutations actually made.
+        time_limit_s: stop at this wall-clock budget (bootstrap included; the bootstrap
+            stops early at ``bootstrap_fraction · time_limit_s``); the image is then
+            normalised by the samples actually drawn.
         progress: ``sample()``'s progress bar.
         batch_paths: bootstrap paths traced at once.
-        combine_large_steps: weigh the splats as Kelemen et al. (the large steps also count
-            as uniform Monte Carlo samples; see :class:`ExpectedValueSplatter`); ``False``:
-            plain expected-value weights, the image scaled by ``b̂`` over the bootstrap and
-            the large steps.
+        combine_large_steps: also use the bootstrap's paths and the large steps as uniform
+            Monte Carlo samples, combined with the chains by the balance heuristic
+            (:class:`ExpectedValueSplatter`); ``False``: the chains alone.
     """
     if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
         raise ValueError(f"dtype must be a floating torch.dtype, got {dtype!r}")
+    if not 0 < bootstrap_fraction < 1:
+        raise ValueError(f"bootstrap_fraction must be in (0, 1), got {bootstrap_fraction!r}")
     start_time = time.perf_counter()
     device = torch.device(device) if device is not None else torch.device("cpu")
     tracer = PathTracer(scene, width, height, method, max_depth)
     spp = _check_int(spp, "spp")
     num_chains = _check_int(num_chains, "num_chains")
+    if num_bootstrap is None:
+        num_bootstrap = BOOTSTRAP_PER_CHAIN * num_chains
+    num_bootstrap = _check_int(num_bootstrap, "num_bootstrap")
+    if time_limit_s is not None and not time_limit_s > 0:
+        raise ValueError(f"time_limit_s must be > 0 or None, got {time_limit_s!r}")
     target = PrimarySampleTarget(tracer)
     if sampler is None:
         sampler = MH(proposal=pssmlt_proposal(tracer.dim))
@@ -409,6 +465,17 @@ def render_pssmlt(
             "MH(proposal=genmcmc.render.pssmlt_proposal(tracer.dim)); MH's default Gaussian "
             "random walk leaves [0, 1)^n"
         )
+    large_step = large_step_component(sampler.proposal)
+    large_step_prob = 0.0
+    if large_step is not None:
+        large_step_prob = getattr(sampler.proposal, "probs", [1.0])[large_step]
+    planned_mutations = width * height * spp
+    uniform: list[Evaluation] = []  # the bootstrap's paths, splatted once k is known
+
+    def keep(index: int, batch: Evaluation) -> None:
+        if combine_large_steps:
+            uniform.append(batch._replace(u=batch.u[:0]))
+
     generator = make_generator(seed, device)
     boot = bootstrap(
         target,
@@ -418,30 +485,33 @@ def render_pssmlt(
         device=device,
         dtype=dtype,
         batch_paths=batch_paths,
+        time_limit_s=None if time_limit_s is None else bootstrap_fraction * time_limit_s,
+        on_batch=keep,
     )
     bootstrap_time = time.perf_counter() - start_time
     budget = None
+    mutations = planned_mutations
     if time_limit_s is not None:
-        budget = time_limit_s - (time.perf_counter() - start_time)
-        if budget <= 0:
-            raise ValueError(
-                f"the bootstrap of {num_bootstrap} paths used all of time_limit_s="
-                f"{time_limit_s}; lower num_bootstrap or raise the limit"
-            )
-    large_step = large_step_component(sampler.proposal)
-    large_step_prob = 0.0
-    if combine_large_steps and large_step is not None:
-        probs = getattr(sampler.proposal, "probs", [1.0])
-        large_step_prob = probs[large_step]
-    splatter = ExpectedValueSplatter(
-        target, boot.starts, boot.normalization, large_step, large_step_prob, budget
-    )
-    num_steps = math.ceil(width * height * spp / num_chains)
+        budget = max(time_limit_s - bootstrap_time, 1e-9)
+        tic = time.perf_counter()
+        target.evaluate(boot.starts)  # one step's Ψ (memoised for splatter.start)
+        step_time = STEP_OVERHEAD * (time.perf_counter() - tic)
+        mutations = min(planned_mutations, num_chains * max(1.0, budget / step_time))
+    # Balance heuristic: k = b₀ · (uniform samples) / (chain samples), from the plan.
+    k = 0.0
+    if combine_large_steps:
+        num_uniform = boot.num_paths + large_step_prob * mutations
+        k = boot.normalization.item() * num_uniform / mutations
+    splatter = ExpectedValueSplatter(target, k, large_step, budget)
+    for batch in uniform:
+        splatter.add_uniform(batch.pos, batch.rgb, batch.luminance)
+    uniform.clear()
+    splatter.start(boot.starts)
     sample(
         target,
         sampler,
         boot.starts,
-        num_steps,
+        math.ceil(planned_mutations / num_chains),
         seed=generator,
         progress=progress,
         callback=splatter,
@@ -454,9 +524,10 @@ def render_pssmlt(
     mutations = splatter.num_steps * num_chains
     num_large = splatter.num_large.item()
     return PSSMLTResult(
-        image=splatter.image(None if large_step_prob > 0 else normalization),
+        image=splatter.image(normalization),
         normalization=normalization,
         bootstrap_time=bootstrap_time,
+        num_bootstrap=boot.num_paths,
         bootstrap_normalization=boot.normalization,
         bootstrap_stderr=boot.stderr,
         acceptance=splatter.accept_sum.item() / mutations,
