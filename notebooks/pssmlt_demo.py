@@ -69,7 +69,8 @@ scene = caustic()
 target = PrimarySampleTarget(PathTracer(scene, WIDTH, HEIGHT, "pt_mis", 16))
 generator = torch.Generator().manual_seed(0)
 starts = bootstrap(target, 1 << 14, 6, generator).starts
-splatter = ExpectedValueSplatter(target, starts, large_step=0)
+splatter = ExpectedValueSplatter(target, large_step=0)
+splatter.start(starts)
 positions = []
 
 
@@ -126,8 +127,7 @@ images = {
         HEIGHT,
         huge,
         "pt_mis",
-        num_chains=1024 if QUICK else 4096,
-        num_bootstrap=1 << 15 if QUICK else 1 << 17,
+        num_chains=1024 if QUICK else 4096,  # the default bootstrap: 128 paths per chain
         seed=1,
         time_limit_s=BUDGET_S,
     ).image,
