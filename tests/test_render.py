@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -496,3 +497,27 @@ def test_docs_scene_example_runs(monkeypatch):
     namespace: dict = {}
     exec(compile(block, "docs/render.md scene example", "exec"), namespace)
     assert namespace["scene"] == smallpt() and len(namespace["custom"].spheres) == 1
+
+
+def test_time_limit_normalises_each_pixel_by_its_paths():
+    """Furnace paths cut at depth 3 all carry exactly 1 − 0.5⁴, so any normalisation error
+    after a partial pass over the image shows. The callback spends the budget after the
+    fifth 7-path batch: 35 paths, 2 passes over the 12 pixels and 11 of a third."""
+    done = []
+
+    def spend_budget_at_35(d, total):
+        done.append(d)
+        if d == 35:
+            time.sleep(0.6)
+
+    kw = dict(seed=0, batch_paths=7, callback=spend_budget_at_35)
+    for stratify in (True, False):
+        done.clear()
+        image = render(furnace(), 4, 3, 1000, "pt", 3, time_limit_s=0.5, stratify=stratify, **kw)
+        assert done[-1] == 35
+        if stratify:
+            torch.testing.assert_close(image, torch.full_like(image, 1 - 0.5**4))
+        else:  # unstratified: the mean over pixels is exact
+            torch.testing.assert_close(image.mean(), torch.tensor(1 - 0.5**4, dtype=F64))
+    with pytest.raises(ValueError, match="fewer than 1 per pixel"):
+        render(furnace(), 64, 64, 10, "pt", 3, batch_paths=7, time_limit_s=1e-9)

@@ -489,23 +489,25 @@ def render_pssmlt(
         on_batch=keep,
     )
     bootstrap_time = time.perf_counter() - start_time
-    budget = None
     mutations = planned_mutations
     if time_limit_s is not None:
-        budget = max(time_limit_s - bootstrap_time, 1e-9)
         tic = time.perf_counter()
         target.evaluate(boot.starts)  # one step's Ψ (memoised for splatter.start)
         step_time = STEP_OVERHEAD * (time.perf_counter() - tic)
+        budget = time_limit_s - (time.perf_counter() - start_time)
         mutations = min(planned_mutations, num_chains * max(1.0, budget / step_time))
-    # Balance heuristic: k = b₀ · (uniform samples) / (chain samples), from the plan.
+    # Balance heuristic: k = b̂ · (uniform samples) / (chain samples), from the plan (b̂ is
+    # the bootstrap's own mean, so its paths' weights are off by O(1/N)).
     k = 0.0
     if combine_large_steps:
         num_uniform = boot.num_paths + large_step_prob * mutations
         k = boot.normalization.item() * num_uniform / mutations
-    splatter = ExpectedValueSplatter(target, k, large_step, budget)
+    splatter = ExpectedValueSplatter(target, k, large_step)
     for batch in uniform:
         splatter.add_uniform(batch.pos, batch.rgb, batch.luminance)
     uniform.clear()
+    if time_limit_s is not None:
+        splatter.time_limit_s = max(time_limit_s - (time.perf_counter() - start_time), 1e-9)
     splatter.start(boot.starts)
     sample(
         target,
