@@ -5,7 +5,7 @@ DEPS := torch, torchvision, lightning, hydra, sklearn, matplotlib, tqdm
 HAVE_PKG := $(PYTHON) -c "import importlib.metadata as m; m.version('genmcmc'); import $(DEPS)"
 HAVE_DEV := $(PYTHON) -c "import importlib.metadata as m; m.version('genmcmc'); import $(DEPS), pytest, arviz"
 
-.PHONY: install install-dev demo demo-mcmc test test-all lint bench
+.PHONY: install install-dev demo demo-mcmc demo-render test test-all lint bench
 
 install:
 	@$(HAVE_PKG) 2>/dev/null || $(PYTHON) -m pip install -e .
@@ -26,6 +26,11 @@ demo: install
 demo-mcmc: install
 	$(PYTHON) sample.py target=banana sampler=hmc sampler.target_accept=0.9 num_chains=256 num_samples=2000 num_warmup=1000
 
+# The renderer: PSSMLT (the registry's mh on primary samples) on the caustic scene, ~80 s;
+# image.png / image.pfm / image.npy in outputs/demo/render.
+demo-render: install
+	$(PYTHON) sample.py target=render scene=caustic sampler=mh render.method=pssmlt render.spp=64 render.width=256 render.height=192 hydra.run.dir=$(DEMO)/render
+
 test: install-dev
 	$(PYTHON) -m pytest -q
 
@@ -39,3 +44,4 @@ bench: install
 	$(PYTHON) benchmarks/samplers.py
 	$(PYTHON) benchmarks/optim.py
 	$(PYTHON) benchmarks/generative.py
+	$(PYTHON) benchmarks/render.py
