@@ -709,8 +709,10 @@ def check_nonfinite_rejected(chains: Chains, key: str) -> None:
     assert "num_nonfinite" in str(chains.summary())
 
 
+@pytest.mark.parametrize("warmup", [0, 10], ids=["sampling", "warmup"])
 @pytest.mark.parametrize(("key", "kind"), NONFINITE_CASES)
-def test_nonfinite_proposals_rejected_and_counted(key, kind):
+def test_nonfinite_proposals_rejected_and_counted(key, kind, warmup):
+    """Rejected and counted; warm-up adaptation is not derailed by them either."""
     x0 = torch.full((16, 2), -0.5, dtype=f64)
     chains = run(
         key,
@@ -718,27 +720,13 @@ def test_nonfinite_proposals_rejected_and_counted(key, kind):
         x0=x0,
         chains=16,
         draws=40,
-        warmup=0,
+        warmup=warmup,
         sampler=make_sampler(key, **BIG_STEPS[key]),
     )
     check_nonfinite_rejected(chains, key)
-
-
-@pytest.mark.parametrize(("key", "kind"), NONFINITE_CASES)
-def test_nonfinite_proposals_during_warmup(key, kind):
-    """Warm-up adaptation must not be derailed by rejected non-finite proposals."""
-    x0 = torch.full((16, 2), -0.5, dtype=f64)
-    chains = run(
-        key,
-        target=BadRegion(kind),
-        x0=x0,
-        chains=16,
-        draws=40,
-        warmup=10,
-        sampler=make_sampler(key, **BIG_STEPS[key]),
-    )
-    check_nonfinite_rejected(chains, key)
-    assert 1e-3 < float(torch.as_tensor(chains.params[STEP_PARAM.get(key, "step_size")]).max()) < 5
+    if warmup:
+        step = torch.as_tensor(chains.params[STEP_PARAM.get(key, "step_size")])
+        assert 1e-3 < float(step.max()) < 5
 
 
 def test_minus_inf_proposal_is_rejected_not_counted():

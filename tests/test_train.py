@@ -207,41 +207,33 @@ def _epoch(path: Path) -> int:
     return int(torch.load(path, weights_only=False)["epoch"])
 
 
+def run_script(script: str, *overrides: str) -> subprocess.CompletedProcess:
+    """``python <script> <overrides>`` from the repository root; asserts exit status 0."""
+    run = subprocess.run(
+        [sys.executable, script, *overrides],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    return run
+
+
 def test_train_then_sample_cli(tmp_path):
     """The documented command line: train.py, then sample.py on the checkpoint it wrote."""
-    run = subprocess.run(
-        [
-            sys.executable,
-            "train.py",
-            *TOY,
-            "trainer.max_epochs=1",
-            f"hydra.run.dir={tmp_path / 'train'}",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
+    run_script("train.py", *TOY, "trainer.max_epochs=1", f"hydra.run.dir={tmp_path / 'train'}")
     ckpt = tmp_path / "train" / "checkpoints" / "last.ckpt"
     out = tmp_path / "sample"
-    run = subprocess.run(
-        [
-            sys.executable,
-            "sample.py",
-            f"ckpt_path={ckpt}",
-            "num_samples=50",
-            "batch_size=20",
-            "progress=false",
-            "sampler=ancestral",  # not the training sampler (ddim)
-            f"hydra.run.dir={out}",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    run = run_script(
+        "sample.py",
+        f"ckpt_path={ckpt}",
+        "num_samples=50",
+        "batch_size=20",
+        "progress=false",
+        "sampler=ancestral",  # not the training sampler (ddim)
+        f"hydra.run.dir={out}",
     )
-    assert run.returncode == 0, run.stderr[-3000:]
     assert torch.load(out / "samples.pt").shape == (50, 2)
     assert "with Ancestral" in run.stderr + run.stdout
     assert {"samples.png", "metrics.json"} <= {p.name for p in out.iterdir()}
