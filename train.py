@@ -31,6 +31,7 @@ from genmcmc.runs import (
     build_model,
     instantiate_group,
     sample_quality,
+    trainer_overrides,
     write_json,
     write_samples,
 )
@@ -53,6 +54,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
         cfg.trainer,
         callbacks=instantiate_group(cfg.get("callbacks")),
         logger=instantiate_group(cfg.get("logger")) or False,
+        **trainer_overrides(cfg),
     )
     trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
 

@@ -1,16 +1,17 @@
-"""What ``train.py`` and ``sample.py`` share: building a model from a run config, drawing
-samples through ``trainer.predict``, writing a run's samples, image grid and metrics, and the
-atomic checkpoint plugin of the trainer configs."""
+"""What ``train.py`` and ``sample.py`` share: building a model from a run config, the trainer
+options an optimizer needs, drawing samples through ``trainer.predict``, writing a run's
+samples, image grid and metrics, and the atomic checkpoint plugin of the trainer configs."""
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 from typing import Any
 
 import torch
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from lightning.pytorch.callbacks import BasePredictionWriter
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
@@ -21,7 +22,10 @@ from genmcmc import metrics
 from genmcmc.data import DigitsDataModule
 from genmcmc.io import atomic_save, atomic_write
 from genmcmc.models.base import GenerativeModel, SampleRequests
+from genmcmc.optim.base import LangevinOptimizer
 from genmcmc.viz import plot_samples
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "AtomicCheckpointIO",
@@ -32,6 +36,7 @@ __all__ = [
     "predict_samples",
     "sample_quality",
     "to_unit_range",
+    "trainer_overrides",
     "write_json",
     "write_samples",
 ]
@@ -70,6 +75,27 @@ def build_model(cfg: DictConfig, datamodule) -> GenerativeModel:
         "data_info": info,
     }
     return model
+
+
+def trainer_overrides(cfg: DictConfig) -> dict[str, Any]:
+    """Trainer options that ``cfg.optimizer`` needs, to pass on when instantiating
+    ``cfg.trainer``: an SGLD-family optimizer (:class:`~genmcmc.optim.base.LangevinOptimizer`)
+    gets ``gradient_clip_val=None`` (logged), since Lightning clips the mini-batch gradient
+    before the optimizer scales it by ``num_data``, which would change the distribution
+    sampled."""
+    clip = cfg.trainer.get("gradient_clip_val")
+    if cfg.get("optimizer") is None or not clip:
+        return {}
+    optimizer = get_class(cfg.optimizer._target_)
+    if not issubclass(optimizer, LangevinOptimizer):
+        return {}
+    log.warning(
+        "gradient clipping off (trainer.gradient_clip_val=%s -> null): %s samples with the "
+        "unclipped gradient, and clipping would change the distribution it samples",
+        clip,
+        optimizer.__name__,
+    )
+    return {"gradient_clip_val": None}
 
 
 def instantiate_group(cfg: DictConfig | None) -> list:

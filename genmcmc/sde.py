@@ -7,7 +7,8 @@
 for a batch of particles ``x`` of shape ``[C, *event]`` (any event shape). ``σ`` is a scalar,
 one value per particle ``[C]``, or diagonal noise ``[C, *event]``. Randomness comes only from
 the ``generator`` passed in; a state that turns non-finite raises ``FloatingPointError``
-naming the step and the particles.
+naming the step and the particles. ``overdamped_langevin`` runs the registry's ULA
+(:mod:`genmcmc.samplers`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,9 @@ from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
+
+from genmcmc.samplers import build, sample
+from genmcmc.targets.base import from_score
 
 __all__ = ["euler_maruyama", "brownian_motion", "overdamped_langevin"]
 
@@ -106,28 +110,42 @@ def overdamped_langevin(
     """Overdamped Langevin diffusion ``dx = ∇log p(x) dt + √(2T) dW`` (stationary law
     ``∝ p^{1/T}``), simulated by Euler–Maruyama with step ``dt``.
 
-    At ``T = 1`` each step is ``x + dt ∇log p(x) + √(2 dt) ξ``: exactly the package's
-    unadjusted Langevin (ULA) step with ``ε = dt`` (the course's ``τ²/2``). Like ULA, the
-    discretisation is biased: for ``p = N(0, s²)`` the chain is stationary at variance
-    ``s² / (1 − dt / (2 s²))``, not ``s²``.
+    Each step is ``x + dt ∇log p(x) + √(2T dt) ξ``: the registry's unadjusted Langevin
+    (``genmcmc.samplers.build("ula", step_size=T·dt)``, the course's ``τ²/2``) on ``p^{1/T}``,
+    which is what runs. Like ULA, the discretisation is biased: for ``p = N(0, s²)`` at
+    ``T = 1`` the chain is stationary at variance ``s² / (1 − dt / (2 s²))``, not ``s²``.
 
     Args:
-        score_fn: ``x [C, *event] -> ∇log p(x) [C, *event]``, e.g. ``target.score``.
+        score_fn: ``x [C, *event] -> ∇log p(x) [C, *event]``, e.g. ``target.score``; called
+            under ``torch.no_grad()``, as the registry calls every score.
+        generator: the only source of randomness; ``None`` draws a seed from torch's global
+            RNG (so ``torch.manual_seed`` fixes the path).
 
-    Returns ``(times [S + 1], path [S + 1, C, *event])`` (or the final state).
+    Returns ``(times [S + 1], path [S + 1, C, *event])`` (or the final state); a state that
+    turns non-finite raises ``FloatingPointError`` naming the step and the chains.
     """
-    times = _uniform_grid(num_steps, dt, x0)
+    x = _check_x0(x0)
+    times = _uniform_grid(num_steps, dt, x)
     if not (math.isfinite(temperature) and temperature > 0):
         raise ValueError(f"temperature must be finite and > 0, got {temperature}")
-    noise_scale = math.sqrt(2 * temperature)
-    return euler_maruyama(
-        x0,
-        lambda x, t: score_fn(x),
-        lambda x, t: noise_scale,
-        times,
-        generator=generator,
-        return_path=return_path,
-    )
+    # every step kept for the path; for the final state only the last (thin = num_steps)
+    num_draws, thin = (num_steps, 1) if return_path else (1, num_steps)
+    try:
+        chains = sample(
+            from_score(lambda y: score_fn(y) / temperature),
+            build("ula", step_size=temperature * dt),
+            x,
+            num_draws,
+            thin=thin,
+            seed=generator,
+            progress=False,
+            store_info=False,
+        )
+    except FloatingPointError as err:
+        raise FloatingPointError(f"{err}, i.e. temperature · dt: reduce dt") from err
+    if not return_path:
+        return chains.samples[0]
+    return times, torch.cat([x[None], chains.samples])
 
 
 def _check_x0(x0: Tensor) -> Tensor:

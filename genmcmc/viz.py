@@ -1,16 +1,18 @@
-"""Plots written to files: scatter/density of draws with exact contours, trace plots."""
+"""Plots written to files: scatter/density of draws with exact contours, trace plots.
+
+Figures are drawn on matplotlib's Agg canvas directly (``Figure`` + ``FigureCanvasAgg``, no
+pyplot), so they work headless and leave the user's backend and pyplot state alone.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
-from torch import Tensor  # noqa: E402
+import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from torch import Tensor
 
 __all__ = ["plot_samples", "plot_traces"]
 
@@ -41,7 +43,8 @@ def plot_samples(
         torch.randperm(xy.shape[0], generator=torch.Generator().manual_seed(0))[:MAX_SCATTER]
     ]
 
-    fig, (ax_scatter, ax_hist) = plt.subplots(1, 2, figsize=(10, 4.5), constrained_layout=True)
+    fig = _figure(figsize=(10, 4.5))
+    ax_scatter, ax_hist = fig.subplots(1, 2)
     ax_scatter.scatter(subset[:, 0], subset[:, 1], s=2, alpha=0.4, color="tab:blue", lw=0)
     ax_hist.hist2d(
         xy[:, 0].numpy(),
@@ -107,14 +110,8 @@ def plot_traces(
         raise ValueError(f"plot_traces needs [draws, chains, *event]; got {tuple(samples.shape)}")
     draws = samples.detach().reshape(samples.shape[0], samples.shape[1], -1).cpu()
     num_coords = min(num_coords, draws.shape[2])
-    fig, axes = plt.subplots(
-        num_coords,
-        1,
-        figsize=(10, 1.8 * num_coords + 0.5),
-        sharex=True,
-        squeeze=False,
-        constrained_layout=True,
-    )
+    fig = _figure(figsize=(10, 1.8 * num_coords + 0.5))
+    axes = fig.subplots(num_coords, 1, sharex=True, squeeze=False)
     for k, ax in enumerate(axes[:, 0]):
         ax.plot(draws[:, :max_chains, k].numpy(), lw=0.5, alpha=0.8)
         ax.set_ylabel(f"{name}[{k}]")
@@ -123,9 +120,15 @@ def plot_traces(
     return _save(fig, path)
 
 
-def _save(fig, path: str | Path) -> Path:
+def _figure(figsize: tuple[float, float]) -> Figure:
+    """A figure on its own Agg canvas: no pyplot, no global backend."""
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path

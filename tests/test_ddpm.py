@@ -255,7 +255,7 @@ def test_sampler_options_are_validated():
         PredictorCorrector(num_quadrature=0)
     with pytest.raises(TypeError, match="corrector"):
         PredictorCorrector(corrector=HMC())
-    with pytest.raises(TypeError, match="diffusion sampler"):
+    with pytest.raises(TypeError, match=r"DiffusionSampler as its sampler; got ULA \('ula'\)"):
         mlp_ddpm(sampler=ULA())
     with pytest.raises(ValueError, match="loss_type"):
         mlp_ddpm(loss_type="l3")

@@ -6,7 +6,9 @@ import math
 import pytest
 import torch
 
+from genmcmc.samplers import build, sample
 from genmcmc.sde import brownian_motion, euler_maruyama, overdamped_langevin
+from genmcmc.targets.base import from_score
 
 f64 = torch.float64
 
@@ -81,6 +83,41 @@ def test_overdamped_langevin_step_is_the_ula_step():
     noise = torch.randn(x0.shape, dtype=f64, generator=seeded(5))
     ula = x0 + 0.1 * score_fn(x0) + math.sqrt(2 * 0.1) * noise
     torch.testing.assert_close(path[1], ula, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("temperature", [1.0, 2.0])
+def test_overdamped_langevin_is_the_registry_ula_bit_for_bit(temperature):
+    """ULA on p^(1/T) with ε = T·dt, the same generator: equal paths and final states."""
+    x0 = torch.randn(6, 1, 2, 2, generator=seeded(9))
+    score_fn = lambda x: 0.5 * x - x**3  # noqa: E731
+    times, path = overdamped_langevin(
+        x0, score_fn, 30, 0.05, generator=seeded(10), temperature=temperature
+    )
+    ula = build("ula", step_size=temperature * 0.05)
+    target = from_score(lambda x: score_fn(x) / temperature)
+    chains = sample(target, ula, x0, 30, seed=seeded(10), progress=False)
+    assert path.shape == (31, 6, 1, 2, 2) and times.shape == (31,)
+    assert torch.equal(path[0], x0) and torch.equal(path[1:], chains.samples)
+    final = overdamped_langevin(
+        x0, score_fn, 30, 0.05, generator=seeded(10), temperature=temperature, return_path=False
+    )
+    assert torch.equal(final, chains.samples[-1])
+
+
+def test_overdamped_langevin_without_generator_follows_torch_global_seed():
+    x0 = torch.zeros(4, 2)
+    runs = []
+    for _ in range(2):
+        torch.manual_seed(12)
+        runs.append(overdamped_langevin(x0, lambda x: -x, 5, 0.1, return_path=False))
+    assert torch.equal(*runs)
+    assert not torch.equal(runs[0], overdamped_langevin(x0, lambda x: -x, 5, 0.1)[1][-1])
+
+
+def test_overdamped_langevin_diverging_state_names_the_chains():
+    x0 = torch.tensor([[0.0], [1e10], [0.0], [-1e10]])
+    with pytest.raises(FloatingPointError, match=r"chains \[1, 3\].*reduce dt"):
+        overdamped_langevin(x0, lambda x: x**3, 5, 0.1, generator=seeded(13))
 
 
 def test_same_seed_same_path_and_final_state():

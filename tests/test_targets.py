@@ -19,6 +19,7 @@ from genmcmc.targets import (
     Uniform,
     from_log_prob,
     log_prob_and_score,
+    score,
 )
 
 f64 = torch.float64
@@ -176,6 +177,25 @@ def test_noised_mixture_score_per_chain_sigma():
     torch.testing.assert_close(target.score(x, 0.0), target.score(x))
     with pytest.raises(ValueError, match=r"sigma must be a float or a \[C=16\] tensor"):
         target.score(x, sigma[:3])
+
+
+def test_score_of_a_noise_conditional_log_prob_target_uses_the_level():
+    """``score(target, x, sigma)`` of a log_prob-only target is the autograd score of
+    ``log_prob(x, sigma)`` at each chain's sigma; a log_prob without a level is an error."""
+    mixture = make_mixture()
+    x = mixture.sample(16, seeded(3))
+    sigma = torch.linspace(0.1, 3.0, 16, dtype=f64)
+
+    class Energy:  # a noise-conditional energy: log_prob(x, sigma) only
+        def log_prob(self, x, sigma):
+            return mixture.log_prob(x, sigma)
+
+    expected = mixture.score(x, sigma)
+    for target in (Energy(), from_log_prob(mixture.log_prob)):
+        torch.testing.assert_close(score(target, x, sigma), expected, rtol=1e-8, atol=1e-10)
+    assert (score(Energy(), x, sigma) - mixture.score(x)).abs().max() > 0.1  # the level matters
+    with pytest.raises(TypeError, match=r"noise level, but its log_prob\(y\) takes no level"):
+        score(from_log_prob(lambda y: mixture.log_prob(y)), x, sigma)
 
 
 def test_noised_mixture_log_prob():

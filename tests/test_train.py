@@ -4,21 +4,27 @@ batch, a resumed run equals an uninterrupted one, SIGTERM leaves a usable checkp
 
 from __future__ import annotations
 
+import logging
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import lightning as L
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint, OnExceptionCheckpoint, WeightAveraging
 from omegaconf import OmegaConf
 
 from genmcmc.models import GenerativeModel, load_checkpoint
-from genmcmc.runs import build_model, instantiate_group
+from genmcmc.models.diffusion_samplers import DDIM, DIFFUSION_SAMPLERS
+from genmcmc.optim import PosteriorSampling
+from genmcmc.runs import build_model, instantiate_group, trainer_overrides
+from genmcmc.samplers import SAMPLERS, build
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -69,9 +75,16 @@ def _data_for(model_name: str) -> str:
     return "two_moons" if model_name.endswith("_mlp") else "digits"
 
 
+def _sampler_for(model_name: str) -> str:
+    """A sampler the model draws with: registry samplers for the VAEs, DDIM for diffusion."""
+    return "hmc" if "vae" in model_name else "ddim"
+
+
 @pytest.mark.parametrize("name", group("model"))
 def test_model_config_instantiates_and_computes_a_loss(name, tmp_path):
-    cfg = compose_train([f"model={name}", f"data={_data_for(name)}"], tmp_path)
+    cfg = compose_train(
+        [f"model={name}", f"data={_data_for(name)}", f"sampler={_sampler_for(name)}"], tmp_path
+    )
     datamodule = instantiate(cfg.data)
     model = build_model(cfg, datamodule)
     assert isinstance(model, GenerativeModel) and model.data_shape == tuple(datamodule.shape)
@@ -112,6 +125,105 @@ def test_unknown_keys_are_rejected():
         compose_train(["model.lrr=1e-3"])
     with pytest.raises(ConfigCompositionException):
         compose_train(["trainer.max_epoch=3"])
+
+
+# --------------------------------------------------------------------------- checks before fit
+class _FitCalled(Exception):
+    pass
+
+
+@pytest.fixture
+def no_fit(monkeypatch) -> list[L.Trainer]:
+    """``Trainer.fit`` records its trainer and raises ``_FitCalled`` instead of training."""
+    trainers = []
+
+    def fit(self, *args, **kwargs):
+        trainers.append(self)
+        raise _FitCalled
+
+    monkeypatch.setattr(L.Trainer, "fit", fit)
+    return trainers
+
+
+@pytest.mark.parametrize(
+    ("model", "sampler"),
+    [("vdm_mlp", "hmc"), ("ddpm_mlp", "mala"), ("vae", "ddim"), ("hvae", "pc")],
+)
+def test_incompatible_model_and_sampler_is_an_error_before_training(
+    model, sampler, tmp_path, no_fit
+):
+    cfg = compose_train(
+        [f"model={model}", f"data={_data_for(model)}", f"sampler={sampler}"], tmp_path
+    )
+    diffusion = "vae" not in model
+    valid = ", ".join(sorted(DIFFUSION_SAMPLERS if diffusion else SAMPLERS))
+    name = get_class(cfg.model._target_).__name__
+    with pytest.raises(TypeError, match=f"Valid sampler configs for {name}: {valid} ") as err:
+        train_script.train(cfg)
+    assert ("DiffusionSampler" if diffusion else "samplers.base.Sampler") in str(err.value)
+    assert not no_fit
+
+
+def test_setting_an_incompatible_sampler_is_an_error(tmp_path):
+    cfg = compose_train(TOY, tmp_path)
+    model = build_model(cfg, instantiate(cfg.data))
+    with pytest.raises(TypeError, match="Valid sampler configs for DDPM: ancestral, ddim, pc "):
+        model.sampler = build("hmc")
+    assert isinstance(model.sampler, DDIM)
+
+
+@pytest.mark.parametrize("optimizer", ["sgld", "psgld", "sghmc"])
+def test_langevin_optimizers_train_on_unclipped_gradients(optimizer, tmp_path, no_fit, caplog):
+    """Lightning would clip the mini-batch gradient before SGLD scales it by num_data."""
+    cfg = compose_train(TOY + [f"optimizer={optimizer}"], tmp_path)
+    assert cfg.trainer.gradient_clip_val == 1.0  # the trainer configs' default
+    with caplog.at_level(logging.WARNING, logger="genmcmc.runs"), pytest.raises(_FitCalled):
+        train_script.train(cfg)
+    assert no_fit[0].gradient_clip_val is None
+    assert "gradient clipping off (trainer.gradient_clip_val=1.0 -> null)" in caplog.text
+
+
+def test_gradient_clipping_is_off_for_langevin_optimizers_only(tmp_path):
+    for trainer in group("trainer"):
+        for optimizer in group("optimizer"):
+            cfg = compose_train([f"trainer={trainer}", f"optimizer={optimizer}"], tmp_path)
+            langevin = "num_data" in cfg.optimizer
+            assert trainer_overrides(cfg) == ({"gradient_clip_val": None} if langevin else {})
+    cfg = compose_train(["optimizer=sgld", "trainer.gradient_clip_val=null"], tmp_path)
+    assert trainer_overrides(cfg) == {}
+
+
+def test_posterior_sampling_callbacks_have_no_ema(tmp_path):
+    callbacks = instantiate_group(
+        compose_train(["callbacks=posterior_sampling"], tmp_path).callbacks
+    )
+    kinds = (PosteriorSampling, ModelCheckpoint, OnExceptionCheckpoint)
+    assert all(any(isinstance(c, kind) for c in callbacks) for kind in kinds)
+    assert not any(isinstance(c, WeightAveraging) for c in callbacks)
+    default = instantiate_group(compose_train([], tmp_path).callbacks)
+    assert any(isinstance(c, WeightAveraging) for c in default)  # control: the default has EMA
+
+
+def test_posterior_sampling_run_keeps_the_chain_weights(tmp_path):
+    """SGLD + callbacks=posterior_sampling through train.py: the final weights are the chain's
+    last state (its last snapshot), not an exponential average of the chain."""
+    overrides = [
+        "optimizer=sgld",
+        "model.lr=1e-6",
+        "callbacks=posterior_sampling",
+        "callbacks.posterior_sampling.burn_in_steps=0",
+        "callbacks.posterior_sampling.thin=1",
+        "callbacks.posterior_sampling.max_samples=2",
+        "trainer.max_epochs=1",
+        "validate_at_end=false",
+    ]
+    train_script.train(compose_train(TOY + overrides, tmp_path))
+    ckpt = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)
+    (state,) = [v for k, v in ckpt["callbacks"].items() if "PosteriorSampling" in k]
+    last = state["samples"][-1]
+    assert state["steps"][-1] == ckpt["global_step"] == 4 and "current_model_state" not in ckpt
+    for key, value in ckpt["state_dict"].items():
+        torch.testing.assert_close(value, last[key], rtol=0, atol=0, msg=key)
 
 
 # --------------------------------------------------------------------------- training
@@ -258,6 +370,41 @@ def test_sample_from_checkpoint_is_reproducible_and_batch_size_free(tmp_path):
     a, b = draw(30, tmp_path / "a"), draw(30, tmp_path / "b")
     assert torch.equal(a, b)
     assert draw(7, tmp_path / "c").shape == a.shape
+
+
+@pytest.fixture(scope="module")
+def toy_checkpoint(tmp_path_factory) -> Path:
+    """``last.ckpt`` of one epoch of the toy DDPM."""
+    out = tmp_path_factory.mktemp("toy_run")
+    train_script.train(compose_train(TOY + ["trainer.max_epochs=1"], out))
+    return out / "checkpoints" / "last.ckpt"
+
+
+def test_loading_a_checkpoint_leaves_the_global_rng_alone(toy_checkpoint):
+    """Only a resumed fit restores the RNG state a checkpoint carries: loading a model (to
+    sample) draws from torch's global RNG exactly what building the model draws."""
+    ckpt = torch.load(toy_checkpoint, weights_only=False)
+    config = ckpt["genmcmc"]
+    model_cls = get_class(config["model"]["_target_"])
+    kwargs = {**instantiate(config["model"], _partial_=True).keywords, **config["data_info"]}
+    torch.manual_seed(123)
+    model_cls(**kwargs)  # weight initialisation draws from the global RNG
+    after_building = torch.get_rng_state()
+    assert not torch.equal(after_building, ckpt["rng_state"]["torch"])
+    torch.manual_seed(123)
+    model = model_cls.load_from_checkpoint(toy_checkpoint, **kwargs)
+    assert torch.equal(torch.get_rng_state(), after_building)
+    before = torch.get_rng_state()
+    model.on_load_checkpoint(ckpt)
+    assert torch.equal(torch.get_rng_state(), before)
+
+
+def test_sample_py_rejects_an_incompatible_sampler(toy_checkpoint, tmp_path):
+    cfg = _compose_sample(
+        [f"ckpt_path={toy_checkpoint}", "sampler=hmc", "progress=false", f"output_dir={tmp_path}"]
+    )
+    with pytest.raises(TypeError, match="Valid sampler configs for DDPM: ancestral, ddim, pc "):
+        sample_script.run(cfg, tmp_path)
 
 
 def _compose_sample(overrides):

@@ -2,8 +2,10 @@
 
 A model gets its sampler and optimizer from Hydra (``configs/model``, ``configs/sampler``,
 ``configs/optimizer``); ``train.py`` passes ``data_shape`` (the event shape of one datum) from
-the data module. Subclasses implement :meth:`loss` and :meth:`sample`, and may override
-:meth:`evaluate` for validation metrics (default: the loss terms).
+the data module. Subclasses implement :meth:`loss` and :meth:`sample`, may override
+:meth:`evaluate` for validation metrics (default: the loss terms), and name the sampler
+classes they draw with in ``sampler_types`` (default: the registry's
+:class:`genmcmc.samplers.Sampler`).
 """
 
 from __future__ import annotations
@@ -12,29 +14,37 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import lightning as L
 import torch
+from lightning.pytorch.trainer.states import TrainerFn
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset
 
-__all__ = ["GenerativeModel", "SampleRequests", "load_checkpoint", "seeded"]
+from genmcmc.models.diffusion_samplers import DIFFUSION_SAMPLERS
+from genmcmc.samplers import SAMPLERS, Sampler
+
+__all__ = ["GenerativeModel", "SampleRequests", "load_checkpoint", "sampler_names", "seeded"]
 
 OptimizerFactory = Callable[..., torch.optim.Optimizer]
 
 
 class GenerativeModel(L.LightningModule):
     """Shared plumbing: optimizer from a partial, ``train/*`` and ``val/*`` logging,
-    a non-finite-loss check, RNG state in checkpoints, and sampling through
-    ``trainer.predict`` (one :class:`SampleRequests` item per batch of samples).
+    a non-finite-loss check, RNG state in checkpoints (restored when a fit resumes), and
+    sampling through ``trainer.predict`` (one :class:`SampleRequests` item per batch of
+    samples).
 
     Args:
         data_shape: event shape of one datum, e.g. ``(2,)`` or ``(1, 8, 8)``.
-        sampler: how :meth:`sample` draws (a registry sampler or a diffusion sampler).
+        sampler: how :meth:`sample` draws: ``None`` or an instance of one of the class's
+            ``sampler_types`` (checked here and whenever ``model.sampler`` is set).
         optimizer: a partial ``optimizer(params, lr=...)``; default ``torch.optim.Adam``.
         lr: learning rate passed to ``optimizer``.
     """
+
+    sampler_types: ClassVar[tuple[type, ...]] = (Sampler,)
 
     def __init__(
         self,
@@ -55,6 +65,23 @@ class GenerativeModel(L.LightningModule):
         self.optimizer_factory = optimizer or partial(torch.optim.Adam)
         self.lr = float(lr)
         self.run_config: dict | None = None  # set by train.py, stored in checkpoints
+
+    @property
+    def sampler(self) -> Any:
+        """The sampler :meth:`sample` draws with (``None``: the model's default, if any)."""
+        return self._sampler
+
+    @sampler.setter
+    def sampler(self, sampler: Any) -> None:
+        if sampler is not None and not isinstance(sampler, self.sampler_types):
+            model, name = type(self).__name__, getattr(sampler, "name", None)
+            kinds = " or ".join(f"{t.__module__}.{t.__qualname__}" for t in self.sampler_types)
+            raise TypeError(
+                f"{model} needs a {kinds} as its sampler; got {type(sampler).__name__}"
+                f"{f' ({name!r})' if name else ''}. Valid sampler configs for {model}: "
+                f"{', '.join(sampler_names(self.sampler_types))} (sampler=<name>)"
+            )
+        self._sampler = sampler
 
     # -- to implement -----------------------------------------------------------------------
     def loss(self, x: Tensor) -> dict[str, Tensor]:
@@ -121,9 +148,20 @@ class GenerativeModel(L.LightningModule):
         checkpoint["rng_state"] = _rng_state()
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
+        """Restores the run config, and the torch RNG state only when ``trainer.fit`` resumes
+        (Lightning does not; the training noise comes from the global RNG): loading a model
+        to evaluate or sample (``load_from_checkpoint``, ``validate``/``predict`` with
+        ``ckpt_path``) leaves the caller's RNG alone."""
         self.run_config = checkpoint.get("genmcmc", self.run_config)
-        if "rng_state" in checkpoint:
+        fitting = self._trainer is not None and self._trainer.state.fn == TrainerFn.FITTING
+        if fitting and "rng_state" in checkpoint:
             _set_rng_state(checkpoint["rng_state"])
+
+
+def sampler_names(types: tuple[type, ...]) -> list[str]:
+    """The ``configs/sampler`` names (registry and diffusion samplers) of the ``types``."""
+    registered = {**SAMPLERS, **DIFFUSION_SAMPLERS}
+    return sorted(name for name, cls in registered.items() if issubclass(cls, types))
 
 
 @contextmanager

@@ -150,7 +150,8 @@ class DDPM(GenerativeModel):
 
     Training minimises Ho et al.'s simple loss E_{t,x₀,ε} ‖ε − ε_θ(√ᾱ_t x₀ + √(1-ᾱ_t) ε, t)‖²
     (eq. 14) with t uniform. Sampling delegates to ``sampler`` (a diffusion sampler:
-    ``Ancestral()``, ``DDIM(...)``, ``PredictorCorrector(...)``; default ``Ancestral()``).
+    ``Ancestral()``, ``DDIM(...)``, ``PredictorCorrector(...)``; default ``Ancestral()``; a
+    registry sampler is a ``TypeError`` naming the valid ones).
 
     Args:
         data_shape: event shape of one datum.
@@ -166,6 +167,8 @@ class DDPM(GenerativeModel):
         num_bound_timesteps: random steps per datum of the bound in :meth:`evaluate`.
         sample_batch_size: :meth:`sample` draws at most this many samples at once.
     """
+
+    sampler_types = (DiffusionSampler,)
 
     def __init__(
         self,
@@ -184,12 +187,6 @@ class DDPM(GenerativeModel):
         sample_batch_size: int = 1024,
     ):
         sampler = Ancestral() if sampler is None else sampler
-        if not isinstance(sampler, DiffusionSampler):
-            raise TypeError(
-                "DDPM samples with a diffusion sampler (genmcmc.models.diffusion_samplers: "
-                f"Ancestral, DDIM, PredictorCorrector); got {type(sampler).__name__} — for "
-                "Langevin correction use sampler=pc with sampler.corrector=<ula or mala>"
-            )
         super().__init__(data_shape, sampler=sampler, optimizer=optimizer, lr=lr)
         if not isinstance(schedule, NoiseSchedule):
             raise TypeError(f"schedule must be a NoiseSchedule; got {type(schedule).__name__}")

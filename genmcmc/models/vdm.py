@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
 
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
 from genmcmc.models.base import GenerativeModel, OptimizerFactory
+from genmcmc.models.diffusion_samplers import Ancestral, DiffusionSampler
 
 __all__ = ["DATA_END", "VDM", "MonotoneNet", "LogSNRSchedule"]
 
@@ -131,7 +131,7 @@ class VDM(GenerativeModel):
             it gets ``τ = (γ(t) − gamma_min) / (gamma_max − gamma_min)`` (= t for the fixed
             schedule; configs scale it by the net's ``time_scale: 1000``).
         sampler: a diffusion sampler from :mod:`genmcmc.models.diffusion_samplers` (default
-            ``Ancestral()``).
+            ``Ancestral()``; a registry sampler is a ``TypeError`` naming the valid ones).
         optimizer, lr: as :class:`~genmcmc.models.base.GenerativeModel`.
         noise_schedule: ``"fixed"`` (linear γ from ``gamma_min`` to ``gamma_max``) or
             ``"learned"`` (:class:`LogSNRSchedule` with a :class:`MonotoneNet`).
@@ -148,11 +148,13 @@ class VDM(GenerativeModel):
             of the bound, which does not depend on it; the endpoints always follow the bound.
     """
 
+    sampler_types = (DiffusionSampler,)
+
     def __init__(
         self,
         data_shape: Sequence[int],
         net: NetFactory,
-        sampler: Any = None,
+        sampler: DiffusionSampler | None = None,
         optimizer: OptimizerFactory | None = None,
         lr: float = 1e-3,
         *,
@@ -378,12 +380,7 @@ class VDM(GenerativeModel):
         to the nearest grey level (the discrete decoder's mode at the final x̂₀)."""
         if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
             raise ValueError(f"num_samples must be an int >= 1; got {num_samples!r}")
-        if self.sampler is None:
-            from genmcmc.models.diffusion_samplers import Ancestral
-
-            sampler = Ancestral()
-        else:
-            sampler = self.sampler
+        sampler = Ancestral() if self.sampler is None else self.sampler
         x = sampler.sample(self, num_samples, generator=generator, progress=progress)
         if self.num_levels is None:
             return x

@@ -2,8 +2,9 @@
 
 A target is any object with ``log_prob(x) -> [C]`` and/or ``score(x) -> [C, *event]``
 (∇ₓ log p). A plain callable is taken as ``log_prob``. Noise-conditional targets take a
-level: ``score(x, sigma)`` with ``sigma`` a ``[C]`` tensor. A target that computes both more
-cheaply together may also define ``log_prob_and_score(x) -> ([C], [C, *event])``.
+level: ``score(x, sigma)`` with ``sigma`` a ``[C]`` tensor, or ``log_prob(x, sigma)`` (a
+noise-conditional energy; its score by autograd). A target that computes both more cheaply
+together may also define ``log_prob_and_score(x) -> ([C], [C, *event])``.
 
 When a sampler needs the score and the target has only ``log_prob``, the score is taken by
 autograd with respect to ``x`` only (``torch.autograd.grad``), so model parameters never
@@ -13,6 +14,7 @@ not inside ``torch.inference_mode()``, where autograd is impossible.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
@@ -40,15 +42,15 @@ class Target(Protocol):
 
 
 class _LogProbFn:
-    """A target defined by its log density alone."""
+    """A target defined by its log density alone, ``log_prob(x)`` or ``log_prob(x, sigma)``."""
 
-    def __init__(self, fn: Callable[[Tensor], Tensor]):
+    def __init__(self, fn: Callable[..., Tensor]):
         if not callable(fn):
             raise TypeError(f"from_log_prob expects a callable, got {type(fn).__name__}")
         self.fn = fn
 
-    def log_prob(self, x: Tensor) -> Tensor:
-        return self.fn(x)
+    def log_prob(self, x: Tensor, *level: Tensor) -> Tensor:
+        return self.fn(x, *level)
 
     def __repr__(self) -> str:
         return f"from_log_prob({getattr(self.fn, '__name__', self.fn)!r})"
@@ -69,8 +71,8 @@ class _ScoreFn:
         return f"from_score({getattr(self.fn, '__name__', self.fn)!r})"
 
 
-def from_log_prob(fn: Callable[[Tensor], Tensor]) -> _LogProbFn:
-    """Wrap ``fn(x) -> [C]`` as a target (score by autograd)."""
+def from_log_prob(fn: Callable[..., Tensor]) -> _LogProbFn:
+    """Wrap ``fn(x) -> [C]`` (or ``fn(x, sigma)``) as a target (score by autograd)."""
     return _LogProbFn(fn)
 
 
@@ -135,8 +137,10 @@ def log_prob(target: object, x: Tensor) -> Tensor:
 
 
 def score(target: object, x: Tensor, *level: Tensor) -> Tensor:
-    """∇ₓ log p(x) as a detached ``[C, *event]`` tensor, from ``target.score`` when it
-    exists, else by autograd of ``target.log_prob`` with respect to ``x`` only."""
+    """∇ₓ log p(x) (at the noise ``level``, if given) as a detached ``[C, *event]`` tensor,
+    from ``target.score(x, *level)`` when it exists, else by autograd of
+    ``target.log_prob(x, *level)`` with respect to ``x`` only; a ``log_prob`` that takes no
+    level is a ``TypeError``."""
     if callable(getattr(target, "score", None)):
         with torch.no_grad():
             out = target.score(x, *level)
@@ -146,6 +150,9 @@ def score(target: object, x: Tensor, *level: Tensor) -> Tensor:
                 f"expected the state's shape {tuple(x.shape)}"
             )
         return out.detach()
+    if level:
+        _check_takes_level(target, len(level))
+        return _autograd_log_prob_and_score(target, x, *level)[1]
     return log_prob_and_score(target, x)[1]
 
 
@@ -164,15 +171,41 @@ def log_prob_and_score(target: object, x: Tensor) -> tuple[Tensor, Tensor]:
         return out.detach(), grad.detach()
     if callable(getattr(target, "score", None)):
         return log_prob(target, x), score(target, x)
+    return _autograd_log_prob_and_score(target, x)
+
+
+def _autograd_log_prob_and_score(
+    target: object, x: Tensor, *level: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``target.log_prob(x, *level)`` and its gradient in ``x`` by one backward pass."""
     _check_autograd(f"the score of {type(target).__name__}")
     with torch.enable_grad():
         x_ = x.detach().requires_grad_(True)
-        out = target.log_prob(x_)
+        out = target.log_prob(x_, *level)
         _check_batch(out, x, "log_prob")
         if not out.requires_grad:  # constant in x
             return out.detach(), torch.zeros_like(x)
         (grad,) = torch.autograd.grad(out.sum(), x_)
     return out.detach(), grad.detach()
+
+
+def _check_takes_level(target: object, num_levels: int) -> None:
+    """``TypeError`` unless the target's log density takes ``x`` and ``num_levels`` noise
+    levels (a level must never be dropped silently)."""
+    fn = target.fn if isinstance(target, _LogProbFn) else target.log_prob
+    try:
+        signature = inspect.signature(fn)
+    except (TypeError, ValueError):  # no signature to inspect (a builtin): call it and see
+        return
+    try:
+        signature.bind(None, *[None] * num_levels)
+    except TypeError:
+        name = repr(target) if isinstance(target, _LogProbFn) else type(target).__name__
+        raise TypeError(
+            f"the score of {name} was asked for at a noise level, but its log_prob{signature} "
+            "takes no level; a noise-conditional target needs log_prob(x, sigma) or "
+            "score(x, sigma)"
+        ) from None
 
 
 def _check_batch(out: Tensor, x: Tensor, what: str) -> None:
