@@ -21,6 +21,7 @@ from genmcmc.render import (
     furnace,
     large_step_component,
     luminance,
+    num_dims,
     pssmlt_proposal,
     render,
     render_pssmlt,
@@ -363,15 +364,92 @@ def test_render_pssmlt_is_reproducible_and_records_acceptance():
 # ----------------------------------------------------------------------------- furnace
 
 
+FURNACE_SIZE, FURNACE_DEPTH, FURNACE_CHAINS, BURN_IN, FURNACE_STEPS = 4, 16, 1024, 32, 24
+FURNACE_Z = stats.t.isf(1e-4 / (2 * FURNACE_SIZE**2), df=FURNACE_CHAINS - 1)  # ≈ 4.5
+
+
+class AlwaysRejected(Proposal):
+    """Negative control: ``proposal``'s draws with Hastings correction −inf, so ``mh`` traces
+    every proposal and rejects it."""
+
+    def __init__(self, proposal: Proposal):
+        self.proposal = proposal
+
+    def propose(self, x, generator):
+        draw = self.proposal.propose(x, generator)
+        return draw._replace(log_correction=torch.full_like(draw.log_correction, -math.inf))
+
+
+class PerChainSplats:
+    """``sample()`` callback: runs ``splatter`` and keeps each chain's own expected-value splat
+    weights per pixel, ``weight [C, W·H]`` (``1 − a`` at x, ``a`` at y)."""
+
+    def __init__(self, splatter: ExpectedValueSplatter):
+        self.splatter = splatter
+        self.weight = torch.zeros(splatter.num_chains, splatter.width * splatter.height, dtype=F64)
+
+    def __call__(self, step, state, info) -> bool:
+        s, a = self.splatter, info.accept_prob
+        for pos, weight in ((s.pos, 1 - a), (s.target.last.pos, a)):
+            pixel = pssmlt_module.pixel_index(pos, s.width, s.height)
+            self.weight.scatter_add_(1, pixel[:, None], weight[:, None])
+        return s(step, state, info)
+
+
+def furnace_check(method: str, proposal: Proposal | None = None, seed: int = 0) -> dict:
+    """PSSMLT's chains alone (``k = 0``), all started at one primary sample, render the
+    furnace: each pixel's error in standard errors of the mean of the independent chains."""
+    tracer = PathTracer(furnace(), FURNACE_SIZE, FURNACE_SIZE, method, FURNACE_DEPTH)
+    target = PrimarySampleTarget(tracer)
+    sampler = MH(proposal=proposal or pssmlt_proposal(tracer.dim))
+    g = gen(seed)
+    x0 = torch.full((FURNACE_CHAINS, tracer.dim), 0.3, dtype=F64)  # pixel (1, 1), I = 74/64
+    x = sample(target, sampler, x0, 1, thin=BURN_IN, seed=g, progress=False).samples[0]
+    splatter = ExpectedValueSplatter(target)
+    splatter.start(x)
+    splats = PerChainSplats(splatter)
+    sample(target, sampler, x, FURNACE_STEPS, seed=g, progress=False, callback=splats, store=False)
+    exact = 1 - 0.5 ** (FURNACE_DEPTH + 1)  # 17 emitting vertices x₁ … x₁₇
+    image = splatter.image(exact)[..., 0].flatten()  # grey, f/I = 1: b·W·H · weight / M
+    per_chain = exact * FURNACE_SIZE**2 * splats.weight / FURNACE_STEPS  # [C, W·H]
+    torch.testing.assert_close(per_chain.mean(0), image)
+    sem = per_chain.std(0) / math.sqrt(FURNACE_CHAINS)
+    return {
+        "z": ((image - exact) / sem).abs().max().item(),
+        "limit": FURNACE_Z,
+        "rel_error": ((image - exact).abs().max() / exact).item(),
+        "rel_sem": (sem.max() / exact).item(),
+    }
+
+
 @pytest.mark.parametrize("method", ["pt", "pt_mis"])
-@pytest.mark.parametrize("seed", range(4))
-def test_furnace_pssmlt_within_one_percent(method, seed):
-    """Radiance 1 everywhere inside the furnace (albedo .5, emission .5: L = .5/(1 − .5))."""
-    result = render_pssmlt(
-        furnace(), 16, 16, 64, method, 16, num_chains=1024, num_bootstrap=4096, seed=seed
-    )
-    exact = 1 - 0.5**17  # 17 emitting vertices x₁ … x₁₇
-    assert abs(result.image.mean().item() / exact - 1) < 0.01
+def test_furnace_chains_forget_their_start(method):
+    """Radiance ``1 − 0.5^17`` in every pixel of the furnace (albedo .5, emission .5, depth 16),
+    from 1024 chains that all start at one path in pixel (1, 1) of 4×4.
+
+    Only the chains are checked, pixel by pixel: in the furnace ``f/I = 1``, so the image's
+    mean is ``b̂`` whatever the chains do, and the uniform samples (``k > 0``) would fill the
+    pixels that stuck chains miss. So ``k = 0``, the exact ``b``, and each pixel.
+
+    Burn-in: ``I ∈ [63/64, 74/64]`` (roulette), and a large step ``y`` is accepted with
+    probability ``≥ I(y) / max I``, so every step's law holds at least ``p_L · b / max I >
+    0.259`` of the target (Doeblin): after 32 steps the chains are within total variation
+    ``0.741^32 < 1e-4`` of it, and a pixel (1/16 of the image) is biased by less than 0.16%,
+    under 0.05 standard errors. Tolerance: the chains are independent and equally distributed,
+    so a pixel's error over the standard error of its 1024 per-chain values is ``t`` with 1023
+    degrees of freedom (CLT); ``|z| < 4.5`` in all 16 pixels has a false alarm probability
+    below 1e-4 (Bonferroni). The standard error is about 5% of a pixel (1% would take 25× the
+    mutations), so chains that stay near their start show as a z of tens."""
+    report = furnace_check(method)
+    assert report["z"] < report["limit"], report
+
+
+def test_furnace_negative_control():
+    """An ``mh`` that rejects every proposal keeps all chains on their start: pixel (1, 1)
+    holds the whole image, 16× its radiance, the others nothing — the same check fails."""
+    report = furnace_check("pt", AlwaysRejected(pssmlt_proposal(num_dims(FURNACE_DEPTH, "pt"))))
+    assert report["z"] > report["limit"], report
+    assert report["rel_error"] == pytest.approx(FURNACE_SIZE**2 - 1), report
 
 
 # ----------------------------------------------------------------------------- vs the path tracer
