@@ -38,6 +38,7 @@ __all__ = [
     "rhat",
     "mcse_mean",
     "mcse_sd",
+    "e_bfmi",
     "summarize",
 ]
 
@@ -311,6 +312,23 @@ def mcse_sd(x: Tensor) -> Tensor:
     ess_squared = _ess(_split_chains(squared))
     variance_of_variance = ((squared**2).mean((0, 1)) - variance**2) / ess_squared
     return _unflatten(torch.sqrt(variance_of_variance / variance / 4), draws, event)
+
+
+def e_bfmi(energy: Tensor) -> Tensor:
+    """Energy Bayesian fraction of missing information of each chain (Betancourt 2016,
+    https://arxiv.org/abs/1604.00695, eq. 7; ArviZ's ``bfmi``): the mean squared change of
+    the Hamiltonian between draws over its variance. Below 0.3 the momentum resampling
+    explores the energy levels poorly (heavy tails, a funnel).
+
+    ``energy``: the HMC/NUTS Info ``energy``, ``[draws, chains]`` -> ``[chains]``.
+    """
+    energy = torch.as_tensor(energy).detach()
+    if energy.ndim != 2 or energy.shape[0] < 2:
+        raise ValueError(
+            f"e_bfmi needs energies of shape [draws >= 2, chains]; got {tuple(energy.shape)}"
+        )
+    energy = energy.double()
+    return energy.diff(dim=0).square().mean(0) / energy.var(0, correction=0)
 
 
 def summarize(x: Tensor) -> dict[str, Tensor]:

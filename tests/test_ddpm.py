@@ -14,6 +14,7 @@ from omegaconf import OmegaConf
 from torch import Tensor, nn
 from torch.utils.data import DataLoader
 
+import genmcmc.samplers
 from genmcmc.data.digits import load_digits
 from genmcmc.models.ddpm import DDPM, NoiseSchedule, discretized_gaussian_log_likelihood
 from genmcmc.models.diffusion_samplers import (
@@ -221,6 +222,41 @@ def test_predictor_corrector_reaches_the_data_law(sampler):
     assert max(moment_z_scores(x, MEAN, STD**2)) < TOL
     wrong = sampler.sample(gaussian_ddpm(shape, scale=0.8), n, generator=g)
     assert max(moment_z_scores(wrong, MEAN, STD**2)) > TOL
+
+
+@pytest.mark.parametrize("corrector", [ULA(), MALA()], ids=["ula", "mala"])
+def test_pc_step_size_is_song_et_al_snr_rule(corrector, monkeypatch):
+    """Every corrector call's ε is 2 αᵢ (snr √D / mean ‖s‖)² with αᵢ = (α_t/α_s)² (Song et
+    al.'s 1 − βᵢ), one value for the batch, from the scores of the state it starts from. With
+    5 levels αᵢ runs from 0.03 to 1, so omitting it is caught."""
+    model, snr = gaussian_ddpm((3,)), 0.16
+    sampler = PredictorCorrector(
+        num_steps=5, corrector=corrector, num_corrector_steps=2, snr=snr, num_quadrature=2
+    )
+    calls, run_sample = [], genmcmc.samplers.sample
+
+    def spy(target, chosen, run, *args, **kwargs):
+        calls.append((chosen.step_size, target.t, run.state.score))
+        return run_sample(target, chosen, run, *args, **kwargs)
+
+    monkeypatch.setattr(genmcmc.samplers, "sample", spy)
+    sampler.sample(model, 64, generator=torch.Generator().manual_seed(0))
+    times = model.sampling_times(5)
+    per_level = 1 if corrector.adjusted else 2
+    assert len(calls) == 5 * per_level
+    signals = []
+    for i, (step, t, score) in enumerate(calls):
+        level = i // per_level
+        assert float(t) == float(times[level])
+        alpha_t, _ = model.alpha_sigma(times[level : level + 1])
+        alpha_s, _ = model.alpha_sigma(times[level + 1 : level + 2])
+        signal = float((alpha_t / alpha_s) ** 2)
+        signals.append(signal)
+        norm = score.square().sum(1).sqrt().mean()
+        expected = 2 * signal * (snr * math.sqrt(3) / norm) ** 2
+        assert step.ndim == 0
+        torch.testing.assert_close(step, expected.to(step.dtype), rtol=1e-6, atol=0)
+    assert min(signals) < 0.1 and max(signals) > 0.99
 
 
 def test_time_conditioned_targets():

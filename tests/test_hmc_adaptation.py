@@ -24,8 +24,9 @@ from torch import Tensor
 
 import genmcmc
 from genmcmc import diagnostics
-from genmcmc.samplers.adaptation import regularized_variance, slow_windows
-from genmcmc.samplers.integrators import kinetic_energy, leapfrog
+from genmcmc.samplers.adaptation import regularized_covariance, slow_windows
+from genmcmc.samplers.integrators import leapfrog
+from genmcmc.samplers.metric import Metric
 from genmcmc.targets import Banana, Gaussian, log_prob_and_score
 
 F64 = torch.float64
@@ -53,6 +54,14 @@ INTEGRATOR_TARGETS = {
 }
 
 
+def diag(inv_mass: Tensor | None, like: Tensor) -> Metric:
+    return Metric(inv_mass, "diag", like)
+
+
+def kinetic_energy(p: Tensor, inv_mass: Tensor | None) -> Tensor:
+    return diag(inv_mass, p).kinetic_energy(p)
+
+
 def symplectic_euler(target, x, p, score, step, inv_mass, num_steps):
     """A first-order, non-time-reversible integrator (p then x): the negative control."""
     lp = None
@@ -75,7 +84,7 @@ def max_energy_error(target, step: float, length: float, integrator: str, seed: 
     worst = torch.zeros((), dtype=F64)
     for _ in range(round(length / step)):
         if integrator == "leapfrog":
-            x, p, lp, score = leapfrog(target, x, p, score, step, inv_mass, 1)
+            x, p, lp, score = leapfrog(target, x, p, score, step, diag(inv_mass, x), 1)
         else:
             x, p, lp, score = symplectic_euler(target, x, p, score, step, inv_mass, 1)
         worst = torch.maximum(worst, (-lp + kinetic_energy(p, inv_mass) - h0).abs().max())
@@ -105,9 +114,10 @@ def test_leapfrog_multi_step_equals_repeated_single_steps():
     x = target.sample(50, gen)
     p = torch.randn(x.shape, generator=gen, dtype=F64)
     lp, score = log_prob_and_score(target, x)
-    whole = leapfrog(target, x, p, score, 0.1, None, 20)
+    identity = diag(None, x)
+    whole = leapfrog(target, x, p, score, 0.1, identity, 20)
     for _ in range(20):
-        x, p, lp, score = leapfrog(target, x, p, score, 0.1, None, 1)
+        x, p, lp, score = leapfrog(target, x, p, score, 0.1, identity, 1)
     for a, b in zip(whole, (x, p, lp, score), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
 
@@ -125,8 +135,9 @@ def test_leapfrog_is_reversible(target_name, jitter):
     p0 = torch.randn(x0.shape, generator=gen, dtype=F64) / inv_mass.sqrt()
     steps = torch.randint(1, 51, (100,), generator=gen) if jitter else None
     lp, score = log_prob_and_score(target, x0)
-    fwd = leapfrog(target, x0, p0, score, 0.05, inv_mass, 50, steps)
-    back = leapfrog(target, fwd.position, -fwd.momentum, fwd.score, 0.05, inv_mass, 50, steps)
+    metric = diag(inv_mass, x0)
+    fwd = leapfrog(target, x0, p0, score, 0.05, metric, 50, steps)
+    back = leapfrog(target, fwd.position, -fwd.momentum, fwd.score, 0.05, metric, 50, steps)
     assert float((back.position - x0).abs().max()) <= 1e-10
     assert float((-back.momentum - p0).abs().max()) <= 1e-10
     assert float((back.log_prob - lp).abs().max()) <= 1e-10
@@ -210,7 +221,7 @@ def test_mass_matrix_adapts_to_variances():
     assert bool(((ratio - 1).abs() <= 0.2).all()), f"M^-1 / variance = {ratio.tolist()}"
 
     pooled = torch.cat(window)  # [(end - start) * chains, dim]
-    expected = regularized_variance(pooled.var(0, correction=1), pooled.shape[0])
+    expected = regularized_covariance(pooled.var(0, correction=1), pooled.shape[0])
     torch.testing.assert_close(inv_mass, expected, rtol=1e-10, atol=0)
 
     assert not bool(((inv_mass / (1.5 * sd**2) - 1).abs() <= 0.2).all())

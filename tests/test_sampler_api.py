@@ -58,13 +58,18 @@ SPECS: dict[str, tuple[str, dict]] = {
     ),
     "hmc": ("hmc", {"step_size": 0.2, "num_steps": 3}),
     "hmc_jitter": ("hmc", {"step_size": 0.2, "num_steps": 3, "jitter_num_steps": True}),
+    "hmc_dense": ("hmc", {"step_size": 0.2, "num_steps": 3, "metric": "dense"}),
+    "nuts": ("nuts", {"step_size": 0.2, "max_tree_depth": 4}),
+    "chees": ("chees", {"step_size": 0.2, "trajectory_length": 0.6}),
 }
 KEYS = list(SPECS)
 STEP_PARAM = {"mh": "scale"}  # the step-size-like parameter of each sampler
 EVENT_SHAPES = [(2,), (1, 8, 8), ()]
 EVENT_IDS = ["event2", "event1x8x8", "scalar"]
 # Samplers that need a score while the default target below only has a log_prob (autograd).
-SCORE_FROM_AUTOGRAD = ["ula", "mala", "annealed_tempered", "hmc"]
+SCORE_FROM_AUTOGRAD = ["ula", "mala", "annealed_tempered", "hmc", "nuts", "chees"]
+# Samplers whose number of steps (and so of random draws) per transition is variable.
+VARIABLE_LENGTH = ["nuts", "chees", "hmc_jitter"]
 
 
 def flat(x: torch.Tensor) -> torch.Tensor:
@@ -150,7 +155,7 @@ def assert_chains_equal(a: Chains, b: Chains) -> None:
 
 
 def test_registry_names():
-    assert set(SAMPLERS) == {"mh", "ula", "mala", "annealed_langevin", "hmc"}
+    assert set(SAMPLERS) == {"mh", "ula", "mala", "annealed_langevin", "hmc", "nuts", "chees"}
     for name, cls in SAMPLERS.items():
         assert cls.name == name
         assert cls.requires in ({"log_prob"}, {"score"})
@@ -169,8 +174,8 @@ def test_build_returns_registry_class(key):
 
 
 def test_build_unknown_name_lists_names():
-    with pytest.raises(ValueError, match="nuts") as err:
-        build("nuts")
+    with pytest.raises(ValueError, match="slice") as err:
+        build("slice")
     for name in SAMPLERS:
         assert name in str(err.value)
 
@@ -190,12 +195,12 @@ BAD_VALUES = [
     # (registry key, overriding parameters, parameter that must be named)
     *[
         (k, {STEP_PARAM.get(k, "step_size"): v}, STEP_PARAM.get(k, "step_size"))
-        for k in ["mh", "ula", "mala", "annealed_tempered", "hmc"]
+        for k in ["mh", "ula", "mala", "annealed_tempered", "hmc", "nuts", "chees"]
         for v in (0.0, -0.1, math.nan, math.inf)
     ],
     *[
         (k, {STEP_PARAM.get(k, "step_size"): v}, STEP_PARAM.get(k, "step_size"))
-        for k in ["mh", "ula", "mala", "hmc"]
+        for k in ["mh", "ula", "mala", "hmc", "nuts"]
         for v in (
             torch.tensor([0.1, 0.0, 0.2]),
             torch.tensor([0.1, -1.0]),
@@ -210,6 +215,24 @@ BAD_VALUES = [
     ("mala", {"target_accept": 1.01}, "target_accept"),
     ("mh", {"target_accept": 2.0}, "target_accept"),
     ("hmc", {"inverse_mass_matrix": torch.tensor([1.0, -1.0])}, "inverse_mass_matrix"),
+    ("hmc", {"metric": "full"}, "metric"),
+    ("mala", {"metric": "dense", "inverse_mass_matrix": torch.ones(2, 3)}, "square"),
+    (
+        "nuts",
+        {"metric": "dense", "inverse_mass_matrix": torch.tensor([[1.0, 2.0], [2.0, 1.0]])},
+        "positive-definite",
+    ),
+    (
+        "nuts",
+        {"metric": "dense", "inverse_mass_matrix": torch.tensor([[1.0, 0.5], [0.0, 1.0]])},
+        "symmetric",
+    ),
+    ("nuts", {"max_tree_depth": 0}, "max_tree_depth"),
+    ("nuts", {"adapt_step_size": "yes"}, "adapt_step_size"),
+    ("chees", {"trajectory_length": -1.0}, "trajectory_length"),
+    ("chees", {"trajectory_length": torch.ones(3)}, "trajectory_length"),
+    ("chees", {"max_num_steps": 0}, "max_num_steps"),
+    ("chees", {"learning_rate": 0.0}, "learning_rate"),
     ("annealed_noise", {"sigma_max": 0.05, "sigma_min": 1.0}, "sigma_max"),
     ("annealed_noise", {"sigma_min": 0.0}, "sigma_min"),
     ("annealed_tempered", {"num_levels": 0}, "num_levels"),
@@ -272,13 +295,22 @@ def test_output_shapes_and_metadata(key, event_shape):
     for k, v in chains.info.items():
         assert v.shape == (5, 3), k
     if SAMPLERS[SPECS[key][0]].adjusted:
-        assert {"accept_prob", "accepted"} <= set(chains.info)
-        assert chains.info["accepted"].dtype == torch.bool
+        # NUTS draws from its trajectory: no single proposal is accepted or not
+        assert {"accept_prob", "accepted"} - ({"accepted"} if key == "nuts" else set()) <= set(
+            chains.info
+        )
+        if key == "nuts":
+            assert {"tree_depth", "num_leapfrog", "divergent", "energy"} <= set(chains.info)
+        else:
+            assert chains.info["accepted"].dtype == torch.bool
         ap = chains.info["accept_prob"]
         assert bool(((ap >= 0) & (ap <= 1)).all())
     assert chains.num_steps == 4 + 5
-    assert isinstance(chains.num_grad_evals, int) and chains.num_grad_evals >= 0
-    if key == "mh":
+    if key in VARIABLE_LENGTH:  # the mean over chains of the leapfrog steps each took
+        assert isinstance(chains.num_grad_evals, float) and chains.num_grad_evals >= 9
+        steps = chains.info.get("num_leapfrog", chains.info.get("num_integration_steps"))
+        assert bool((steps >= 1).all())
+    elif key == "mh":
         assert chains.num_grad_evals == 0
     elif key.startswith("hmc"):
         assert chains.num_grad_evals == 9 * 3  # num_steps leapfrog steps per transition
@@ -434,10 +466,11 @@ def test_analytic_target_any_dtype(key, dtype):
     assert bool(torch.isfinite(chains.samples).all())
 
 
-@pytest.mark.parametrize("key", KEYS)
+@pytest.mark.parametrize("key", [k for k in KEYS if k != "nuts"])
 def test_per_chain_step_size(key):
     """A [C] step size runs every chain at its own step: chains with the scalar's value
-    reproduce the scalar run, the others differ."""
+    reproduce the scalar run, the others differ. (NUTS draws random numbers per doubling of
+    the deepest tree, so other chains' steps change a chain's stream; it has its own test.)"""
     param = STEP_PARAM.get(key, "step_size")
     scalar = SPECS[key][1][param]
     per_chain = torch.tensor([scalar, 3 * scalar, scalar, 3 * scalar], dtype=f64)
@@ -448,7 +481,16 @@ def test_per_chain_step_size(key):
     assert not torch.allclose(b.samples[:, [1, 3]], a.samples[:, [1, 3]])
 
 
-@pytest.mark.parametrize("key", ["mh", "mala", "hmc"])
+def test_nuts_per_chain_step_size():
+    """Each chain integrates with its own step: a chain with a tiny step barely moves."""
+    sampler = make_sampler("nuts", step_size=torch.tensor([0.3, 1e-4, 0.3, 0.3], dtype=f64))
+    chains = run("nuts", warmup=0, draws=20, sampler=sampler)
+    moved = (chains.samples[-1] - make_x0()).abs().amax(1)
+    assert float(moved[1]) < 0.05 and bool((moved[[0, 2, 3]] > 0.05).all()), moved
+    assert int(chains.info["tree_depth"][:, 1].min()) == 4  # no U-turn at a tiny step
+
+
+@pytest.mark.parametrize("key", ["mh", "mala", "hmc", "nuts", "chees"])
 def test_per_chain_step_size_with_warmup(key):
     param = STEP_PARAM.get(key, "step_size")
     per_chain = torch.tensor([0.05, 0.1, 0.2, 0.4], dtype=f64)
@@ -610,9 +652,18 @@ def test_score_only_target_rejected_by_log_prob_samplers(key):
     assert "log_prob" in msg and "provides" in msg and "score" in msg
 
 
-def test_noise_conditional_annealing_needs_a_score():
-    with pytest.raises(TypeError, match="score"):
+def test_noise_conditional_annealing_needs_a_level():
+    """score(x, sigma), or a noise-conditional energy log_prob(x, sigma) (score by autograd,
+    the same chains); a log_prob without a level is refused before any step."""
+    with pytest.raises(TypeError, match="noise level"):
         run("annealed_noise", target=StdNormal())
+
+    def noised_log_prob(x, sigma):  # log N(0, (1 + σ²) I)
+        return -0.5 * flat(x).square().sum(1) / (1.0 + sigma**2)
+
+    by_score = run("annealed_noise")
+    by_energy = run("annealed_noise", target=from_log_prob(noised_log_prob))
+    torch.testing.assert_close(by_energy.samples, by_score.samples, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("key", KEYS)

@@ -2,4 +2,5 @@
 _target_: genmcmc.samplers.MH
 scale: 1.0
 adapt_scale: true
+per_chain_step_size: false  # true: one adapted scale per chain
 target_accept: null

@@ -32,7 +32,9 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from genmcmc import samplers
 from genmcmc.samplers.base import Sampler, check_count, check_positive, sum_event
+from genmcmc.samplers.chains import Checkpoint
 from genmcmc.samplers.mala import MALA
 from genmcmc.samplers.ula import ULA
 from genmcmc.targets.diffusion import TimeConditionedDensity, TimeConditionedScore
@@ -168,19 +170,20 @@ class PredictorCorrector(DiffusionSampler):
     """Predictor–corrector sampling (Song et al. 2021, https://arxiv.org/abs/2011.13456,
     Algorithm 1 "PC sampling"): at each level t, ``num_corrector_steps`` steps of a registry
     Langevin sampler on p_t, then a DDIM predictor step (``predictor_eta``; 1 = ancestral, the
-    paper's reverse-diffusion predictor for the VP SDE) to the next level.
+    paper's reverse-diffusion predictor for the VP SDE) to the next level s.
 
-    The corrector is ``genmcmc.samplers.ULA`` (Song et al.'s Langevin corrector) or ``MALA``
-    run through its ``init``/``step`` on :class:`~genmcmc.targets.diffusion.TimeConditionedScore`
+    The corrector is ``genmcmc.samplers.ULA`` (Song et al.'s Langevin corrector) or ``MALA``,
+    run by ``genmcmc.sample`` on :class:`~genmcmc.targets.diffusion.TimeConditionedScore`
     (score −ε̂/σ_t); MALA gets the line-integral log density of
     :class:`~genmcmc.targets.diffusion.TimeConditionedDensity` (``num_quadrature``
     Gauss–Legendre nodes; ``None`` gives a score-only target). Its step size is set by the
-    signal-to-noise rule ε = 2 (snr·‖z‖/‖s(x)‖)² (Song et al., Algorithm 5) with both norms
-    averaged over the batch as in their code, and ‖z‖ replaced by its root-mean-square √D
-    (the registry sampler draws its own noise): for ULA from the current score before every
-    corrector step, for MALA once per level from the score at the level's start (so that each
-    level's kernel is a valid MH kernel). The corrector's own ``step_size`` is not used, nor
-    is its warm-up adaptation.
+    signal-to-noise rule ε = 2 αᵢ (snr·‖z‖/‖s(x)‖)² (Song et al., Algorithms 4 and 5) with
+    αᵢ = (α_t/α_s)², the signal kept from level s to t (their 1 − βᵢ; 1 for a VE process),
+    both norms averaged over the batch as in their code — one ε for the whole batch — and ‖z‖
+    replaced by its root-mean-square √D (the registry sampler draws its own noise): for ULA
+    from the current scores before every corrector step, for MALA once per level from the
+    scores at the level's start (so that each level's kernel is a valid MH kernel). The
+    corrector's own ``step_size`` is not used, nor is its warm-up adaptation.
     """
 
     num_steps: int = 200
@@ -209,42 +212,61 @@ class PredictorCorrector(DiffusionSampler):
         x, pairs = self._start(process, num_samples, self.num_steps, generator)
         with torch.no_grad():
             for t, s in self._progress(pairs, progress):
-                x = self.correct(process, x, t, generator)
+                x = self.correct(process, x, t, s, generator)
                 x = ddim_step(process, x, t, s, self.predictor_eta, generator)
         return x
 
-    def correct(self, process: Any, x: Tensor, t: Tensor, generator: torch.Generator) -> Tensor:
-        """``num_corrector_steps`` corrector steps on p_t from ``x`` (each chain's own ε)."""
+    def correct(
+        self, process: Any, x: Tensor, t: Tensor, s: Tensor, generator: torch.Generator
+    ) -> Tensor:
+        """``num_corrector_steps`` corrector steps on p_t from ``x`` (s: the next level, for
+        αᵢ), through ``genmcmc.sample``: ULA continues its run one step at a time with a new
+        SNR step size each, MALA runs all its steps with the level's step size."""
         if self.num_corrector_steps == 0:
             return x
         if "log_prob" in self.corrector.requires and self.num_quadrature is not None:
             target = TimeConditionedDensity(process, t, x, self.num_quadrature)
         else:
             target = TimeConditionedScore(process, t)
+        _, alpha_t, _ = _level(process, t, x[:1])
+        _, alpha_s, _ = _level(process, s, x[:1])
+        signal = float((alpha_t / alpha_s).square())  # αᵢ = 1 − βᵢ
         state = self.corrector.init(x, target)  # checks target provides corrector.requires
-        corrector = self.corrector_at(state)
-        nonfinite = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
-        for i in range(self.num_corrector_steps):
-            if i and not corrector.adjusted:
-                corrector = self.corrector_at(state)
-            state, info = corrector.step(state, target, generator)
-            nonfinite = nonfinite | info.num_nonfinite.bool()
-        if not corrector.adjusted and bool(nonfinite.any()):
+        run = Checkpoint(self.corrector, state, generator.get_state())
+        calls, steps = (
+            (1, self.num_corrector_steps)
+            if self.corrector.adjusted
+            else (self.num_corrector_steps, 1)
+        )
+        try:
+            for _ in range(calls):
+                corrector = self.corrector_at(run.state, signal)
+                run = samplers.sample(
+                    target,
+                    corrector,
+                    run,
+                    steps,
+                    seed=generator,
+                    progress=False,
+                    store=False,
+                    store_info=False,
+                )
+        except FloatingPointError as err:
             raise FloatingPointError(
-                f"pc: the {corrector.name} corrector became non-finite at level t={float(t)} for "
-                f"chains {nonfinite.nonzero().flatten().tolist()[:20]}; lower snr (now {self.snr})"
-            )
-        return state.position
+                f"pc: at level t={float(t)}: {err}; lower snr (now {self.snr})"
+            ) from err
+        return run.state.position
 
-    def corrector_at(self, state: Any) -> Sampler:
-        """The corrector with the SNR step size ε = 2 (snr·√D / mean_c ‖s_c‖)² of ``state``,
-        one value for the batch as in Song et al.'s code (a per-chain ε over-disperses
-        chains whose score happens to be small, badly so in low dimension)."""
+    def corrector_at(self, state: Any, signal: float = 1.0) -> Sampler:
+        """The corrector with the SNR step size ε = 2 αᵢ (snr·√D / mean_c ‖s_c‖)² of
+        ``state`` (``signal`` = αᵢ), one value for the batch as in Song et al.'s code (a
+        per-chain ε over-disperses chains whose score happens to be small, badly so in low
+        dimension)."""
         x = state.position
         score_norm = sum_event(state.score.square()).sqrt().mean()
         score_norm = score_norm.clamp(min=torch.finfo(x.dtype).tiny)
-        step_size = 2 * (self.snr * math.sqrt(math.prod(x.shape[1:])) / score_norm) ** 2
-        return self.corrector.with_adapted(step_size=step_size.expand(x.shape[0]))
+        step_size = 2 * signal * (self.snr * math.sqrt(math.prod(x.shape[1:])) / score_norm) ** 2
+        return self.corrector.with_adapted(step_size=step_size)
 
 
 def _check_eta(name: str, value: float) -> None:

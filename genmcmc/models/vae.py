@@ -304,9 +304,9 @@ class LatentVariableModel(GenerativeModel):
         Runs ``num_completions`` chains of ``sampler`` (default: the model's ``sampler``) on
         :class:`~genmcmc.targets.latent.LatentPosterior` for ``num_warmup + num_samples``
         steps, starting each from a draw of the encoder ``q(z | x_fill)`` where ``x_fill`` is
-        ``x_obs`` with hidden entries set to the mean of the observed ones; the last draw of
-        every chain is decoded to the decoder mean. Needs autograd for gradient samplers:
-        call it outside ``torch.inference_mode()``.
+        ``x_obs`` with hidden entries set to the mean of the observed ones; every chain's final
+        state (``Chains.state``; no draws are stored) is decoded to the decoder mean. Needs
+        autograd for gradient samplers: call it outside ``torch.inference_mode()``.
         """
         sampler = self.sampler if sampler is None else sampler
         if sampler is None:
@@ -333,8 +333,10 @@ class LatentVariableModel(GenerativeModel):
             num_warmup=num_warmup,
             seed=generator,
             progress=progress,
+            store=False,
+            store_info=False,
         )
-        return torch.where(mask, x_obs, self.decode(chains.samples[-1]))
+        return torch.where(mask, x_obs, self.decode(chains.state.position))
 
 
 class VAE(LatentVariableModel):

@@ -14,11 +14,13 @@ import dataclasses
 
 from genmcmc.samplers.annealed_langevin import AnnealedLangevin
 from genmcmc.samplers.base import Sampler
-from genmcmc.samplers.chains import Chains, Summary
+from genmcmc.samplers.chains import Chains, Checkpoint, Summary
+from genmcmc.samplers.chees import ChEES
 from genmcmc.samplers.driver import sample
 from genmcmc.samplers.hmc import HMC
 from genmcmc.samplers.mala import MALA
 from genmcmc.samplers.mh import MH
+from genmcmc.samplers.nuts import NUTS
 from genmcmc.samplers.proposals import (
     ExponentialPerturbation,
     GaussianRandomWalk,
@@ -34,6 +36,8 @@ SAMPLERS: dict[str, type[Sampler]] = {
     "mala": MALA,
     "annealed_langevin": AnnealedLangevin,
     "hmc": HMC,
+    "nuts": NUTS,
+    "chees": ChEES,
 }
 
 
@@ -55,6 +59,7 @@ __all__ = [
     "build",
     "sample",
     "Chains",
+    "Checkpoint",
     "Summary",
     "Sampler",
     "MH",
@@ -62,6 +67,8 @@ __all__ = [
     "MALA",
     "AnnealedLangevin",
     "HMC",
+    "NUTS",
+    "ChEES",
     "Proposal",
     "GaussianRandomWalk",
     "ExponentialPerturbation",

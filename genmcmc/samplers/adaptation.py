@@ -1,12 +1,18 @@
-"""Warm-up adaptation pieces shared by the samplers.
+"""Warm-up adaptation shared by the samplers.
 
 - :class:`DualAveraging`: Nesterov dual averaging of a log step size toward a target
   acceptance (Hoffman & Gelman 2014, https://arxiv.org/abs/1111.4246, Alg. 5), with Stan's
-  constants. Used for HMC's step size (target 0.8) and MH's proposal scale (target 0.234).
-- :class:`Welford`: running mean/variance pooled over chains and draws.
-- :func:`slow_windows`: Stan's windowed warm-up schedule for the mass matrix.
+  constants, pooled over chains (one step size) or per chain (a ``[C]`` step size).
+- :class:`Welford`: running mean and (diagonal or dense) covariance pooled over chains and
+  draws; :func:`regularized_covariance` is Stan's shrinkage of it.
+- :func:`slow_windows`: Stan's windowed warm-up schedule for the metric.
+- :func:`initial_step_size`: Stan's heuristic for the first step size.
+- :class:`StepSizeAdaptation` (MH's scale) and :class:`WindowAdaptation` (Stan's warm-up of
+  ``hmc``, ``nuts``, ``chees`` and ``mala``): the :class:`~genmcmc.samplers.base.Adaptation`
+  objects that ``sample()`` drives.
 
-All state lives in tensors on the chains' device; nothing here synchronises with the host.
+All state lives in tensors on the chains' device; only the step-size heuristic, which runs
+once per metric window, synchronises with the host.
 """
 
 from __future__ import annotations
@@ -16,7 +22,15 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["DualAveraging", "Welford", "slow_windows", "regularized_variance"]
+__all__ = [
+    "DualAveraging",
+    "Welford",
+    "slow_windows",
+    "regularized_covariance",
+    "initial_step_size",
+    "StepSizeAdaptation",
+    "WindowAdaptation",
+]
 
 # Stan's dual-averaging constants (Stan Reference Manual, "HMC algorithm parameters").
 GAMMA = 0.05  # shrinkage toward mu
@@ -25,83 +39,112 @@ KAPPA = 0.75  # decay of the averaging weight
 
 
 class DualAveraging:
-    """Dual averaging of ``log(step)`` so that the mean acceptance reaches ``target_accept``.
+    """Dual averaging of ``log(step)`` so that the acceptance reaches ``target_accept``.
 
-    ``step`` may be a float (shared by all chains) or a ``[C]`` tensor; the acceptance
-    statistic fed to :meth:`update` is averaged over chains, so one step size is shared.
+    Pooled (``per_chain=False``): the acceptance fed to :meth:`update` is averaged over
+    chains and one step size (a 0-d tensor) is shared. Per chain: one dual-averaging state
+    per chain, a ``[C]`` step size.
     """
 
-    def __init__(self, step: float | Tensor, target_accept: float, device, dtype):
-        self.target_accept = target_accept
-        self.dtype, self.device = dtype, device
+    def __init__(
+        self,
+        step: float | Tensor,
+        target_accept: float,
+        like: Tensor,
+        per_chain: bool = False,
+    ):
+        self.target_accept, self.per_chain = target_accept, per_chain
+        self.num_chains, self.dtype, self.device = like.shape[0], like.dtype, like.device
         self.restart(step)
 
     def restart(self, step: float | Tensor) -> None:
-        """Start again from ``step`` (Stan does this after each mass-matrix window)."""
-        step = torch.as_tensor(step, device=self.device, dtype=self.dtype).mean()
+        """Start again from ``step`` (Stan does this after each metric window)."""
+        step = torch.as_tensor(step, device=self.device, dtype=self.dtype)
+        step = step.expand(self.num_chains).clone() if self.per_chain else step.mean()
         self.mu = torch.log(10.0 * step)  # bias toward larger steps, as Stan
         self.log_step = torch.log(step)
-        self.log_step_avg = torch.zeros((), device=self.device, dtype=self.dtype)
-        self.h_avg = torch.zeros((), device=self.device, dtype=self.dtype)
+        self.log_step_avg = torch.zeros_like(step)
+        self.h_avg = torch.zeros_like(step)
         self.count = 0
 
-    def update(self, accept_prob: Tensor) -> Tensor:
-        """Feed one step's ``accept_prob [C]``; return the next step size (0-d tensor)."""
+    def update(self, accept: Tensor) -> Tensor:
+        """Feed one step's acceptance ``[C]`` (NaN counts as 0); return the next step size."""
         self.count += 1
         t = self.count
         eta = 1.0 / (t + T0)
-        accept = torch.nan_to_num(accept_prob.to(self.dtype), nan=0.0).mean()
+        accept = torch.nan_to_num(accept.to(self.dtype), nan=0.0)
+        accept = accept if self.per_chain else accept.mean()
         self.h_avg = (1.0 - eta) * self.h_avg + eta * (self.target_accept - accept)
         self.log_step = self.mu - math.sqrt(t) / GAMMA * self.h_avg
         weight = t ** (-KAPPA)
         self.log_step_avg = weight * self.log_step + (1.0 - weight) * self.log_step_avg
         return self.log_step.exp()
 
-    @property
-    def final_step(self) -> Tensor:
-        """The averaged step size to freeze after warm-up."""
-        return self.log_step_avg.exp() if self.count else self.log_step.exp()
+    def final(self, fallback: float | Tensor) -> float | Tensor:
+        """The averaged step size to freeze after warm-up: a float (pooled) or ``[C]``.
+        Where it is not finite (a warm-up that never accepted), ``fallback``."""
+        step = self.log_step_avg.exp() if self.count else self.log_step.exp()
+        fallback = torch.as_tensor(fallback, device=self.device, dtype=self.dtype)
+        fallback = fallback if self.per_chain else fallback.mean()
+        step = torch.where(torch.isfinite(step) & (step > 0), step, fallback)
+        return step if self.per_chain else float(step)
 
 
 class Welford:
-    """Running mean and variance of ``[C, *event]`` states, pooled over chains and draws."""
+    """Running mean and covariance of ``[C, *event]`` states pooled over chains and draws
+    (Chan et al.'s batched update): the diagonal (event-shaped) or, with ``dense=True``,
+    the ``[D, D]`` matrix over the flattened coordinates."""
 
-    def __init__(self, event_shape: torch.Size, device, dtype):
-        self.n = 0
-        self.mean = torch.zeros(event_shape, device=device, dtype=dtype)
-        self.m2 = torch.zeros(event_shape, device=device, dtype=dtype)
+    def __init__(self, like: Tensor, dense: bool = False):
+        self.n, self.dense = 0, dense
+        size = like[0].numel()
+        shape = (size, size) if dense else like.shape[1:]
+        self.mean = torch.zeros(
+            size if dense else like.shape[1:], device=like.device, dtype=like.dtype
+        )
+        self.m2 = torch.zeros(shape, device=like.device, dtype=like.dtype)
 
     def update(self, x: Tensor) -> None:
-        """Add the ``C`` states of one draw (Chan et al.'s batched update)."""
+        """Add the ``C`` states of one draw."""
+        x = x.reshape(x.shape[0], -1) if self.dense else x
         batch_n = x.shape[0]
         batch_mean = x.mean(dim=0)
-        batch_m2 = ((x - batch_mean) ** 2).sum(dim=0)
+        centred = x - batch_mean
         total = self.n + batch_n
         delta = batch_mean - self.mean
+        if self.dense:
+            batch_m2 = centred.T @ centred
+            cross = torch.outer(delta, delta)
+        else:
+            batch_m2, cross = centred.square().sum(dim=0), delta.square()
         self.mean = self.mean + delta * (batch_n / total)
-        self.m2 = self.m2 + batch_m2 + delta**2 * (self.n * batch_n / total)
+        self.m2 = self.m2 + batch_m2 + cross * (self.n * batch_n / total)
         self.n = total
 
     @property
-    def variance(self) -> Tensor:
+    def covariance(self) -> Tensor:
         return self.m2 / max(self.n - 1, 1)
 
 
-def regularized_variance(variance: Tensor, n: int) -> Tensor:
-    """Stan's shrinkage of a windowed variance estimate toward 1e-3 (5 pseudo-draws)."""
-    return (n / (n + 5.0)) * variance + 1e-3 * (5.0 / (n + 5.0))
+def regularized_covariance(covariance: Tensor, n: int, dense: bool = False) -> Tensor:
+    """Stan's shrinkage of a windowed (co)variance estimate toward ``1e-3 · I``, weighted as
+    5 pseudo-draws: ``(n / (n + 5)) Σ̂ + 1e-3 (5 / (n + 5)) I``."""
+    shrink = 1e-3 * (5.0 / (n + 5.0))
+    if not dense:
+        return (n / (n + 5.0)) * covariance + shrink
+    eye = torch.eye(covariance.shape[0], device=covariance.device, dtype=covariance.dtype)
+    return (n / (n + 5.0)) * covariance + shrink * eye
 
 
 def slow_windows(
     num_warmup: int, initial_buffer: int = 75, final_buffer: int = 50, first_window: int = 25
 ) -> list[tuple[int, int]]:
-    """Stan's mass-matrix windows ``[(start, end), ...]`` of warm-up iteration indices.
+    """Stan's metric windows ``[(start, end), ...]`` of warm-up iteration indices.
 
     A fast initial buffer (step size only), slow windows that double from ``first_window``
     (a later window is stretched to the final buffer when the next one would not fit), then
-    a fast final buffer. With fewer than
-    ``75 + 25 + 50`` warm-up steps the buffers become 15% / 75% / 10% as in Stan; below 20
-    steps there are no windows.
+    a fast final buffer. With fewer than ``75 + 25 + 50`` warm-up steps the buffers become
+    15% / 75% / 10% as in Stan; below 20 steps there are no windows.
     """
     if num_warmup < 20:
         return []
@@ -120,16 +163,125 @@ def slow_windows(
     return windows
 
 
+# Stan's heuristic doubles or halves the step until one step's acceptance crosses 0.8
+# (stan/mcmc/hmc/base_hmc.hpp, init_stepsize: "delta_H > log(0.8)").
+HEURISTIC_ACCEPT = 0.8
+HEURISTIC_MAX_ITERATIONS = 100
+
+
+def initial_step_size(sampler, state, target, generator: torch.Generator) -> float | Tensor:
+    """Stan's heuristic for a first step size, from ``sampler.step_size``.
+
+    ``sampler.heuristic_kernel()`` is the one-step kernel whose acceptance is probed (one
+    leapfrog step for HMC-type samplers, one MALA step for MALA). If the acceptance of a step
+    ε exceeds 0.8 the step doubles until it no longer does, else it halves until it does; the
+    first ε past the crossing is returned (as Stan). Pooled: the acceptance averaged over
+    chains, a float; with ``sampler.per_chain_step_size`` each chain doubles or halves on its
+    own acceptance, a ``[C]`` tensor. Synchronises with the host once per probe (it runs once
+    per metric window).
+    """
+    x = state.position
+    per_chain = getattr(sampler, "per_chain_step_size", False)
+    step = torch.as_tensor(sampler.step_size, device=x.device, dtype=x.dtype)
+    step = step.expand(x.shape[0]).clone() if per_chain else step.mean()
+    direction = None
+    active = torch.ones_like(step, dtype=torch.bool)
+    for _ in range(HEURISTIC_MAX_ITERATIONS):
+        kernel = sampler.heuristic_kernel().with_adapted(step_size=step)
+        accept = torch.nan_to_num(kernel.step(state, target, generator)[1].accept_prob, nan=0.0)
+        up = (accept if per_chain else accept.mean()) > HEURISTIC_ACCEPT
+        if direction is None:
+            direction = up
+        active = active & (up == direction)
+        if not bool(active.any()):
+            break
+        factor = torch.where(direction, 2.0, 0.5).to(step.dtype)
+        step = torch.where(active, step * factor, step)
+        if not bool(((step > 1e-10) & (step < 1e7)).all()):
+            break
+    step = step.clamp(1e-10, 1e7)
+    return step if per_chain else float(step)
+
+
 class StepSizeAdaptation:
     """Warm-up that dual-averages one step-size-like field of a sampler (``"step_size"``,
-    ``"scale"``) over the whole warm-up, then freezes the averaged value."""
+    ``"scale"``) over the whole warm-up, then freezes the averaged value (the starting value
+    where the average is not finite)."""
 
     def __init__(self, sampler, field: str, target_accept: float, like: Tensor):
-        self.field = field
-        self.dual = DualAveraging(getattr(sampler, field), target_accept, like.device, like.dtype)
+        self.field, self.start_value = field, getattr(sampler, field)
+        per_chain = getattr(sampler, "per_chain_step_size", False)
+        self.dual = DualAveraging(self.start_value, target_accept, like, per_chain)
+
+    def start(self, sampler):
+        return sampler
 
     def update(self, sampler, state, info):
         return sampler.with_adapted(**{self.field: self.dual.update(info.accept_prob)})
 
     def final(self, sampler):
-        return sampler.with_adapted(**{self.field: float(self.dual.final_step)})
+        return sampler.with_adapted(**{self.field: self.dual.final(self.start_value)})
+
+
+class WindowAdaptation:
+    """Stan's windowed warm-up: the step size dual-averaged toward ``target_accept``
+    throughout, the metric (diagonal or dense ``M⁻¹``) set to the regularised covariance of
+    the draws in each slow window; after each window the step-size heuristic runs again on
+    the new metric and the dual averaging restarts from it, as in Stan.
+
+    The sampler provides ``step_size``, ``adapt_step_size``, ``target_accept``,
+    ``per_chain_step_size``, ``adapt_mass_matrix``, ``metric`` and ``heuristic_kernel()``.
+    The covariance pools every chain's draws (C times the draws of one chain).
+    """
+
+    def __init__(self, sampler, state, target, generator: torch.Generator, num_warmup: int):
+        x = state.position
+        self.target, self.generator = target, generator
+        self.adapt_step_size = sampler.adapt_step_size
+        self.initial_step = sampler.step_size
+        if self.adapt_step_size:
+            self.initial_step = initial_step_size(sampler, state, target, generator)
+        self.dual = DualAveraging(
+            self.initial_step, sampler.target_accept, x, sampler.per_chain_step_size
+        )
+        self.windows = slow_windows(num_warmup) if sampler.adapt_mass_matrix else []
+        self.dense = sampler.metric == "dense"
+        self.welford = Welford(x, self.dense)
+        self.iteration = 0
+
+    def start(self, sampler):
+        """The sampler of the first warm-up step: it starts at the heuristic's step size."""
+        return sampler.with_adapted(step_size=self.initial_step)
+
+    def accept_statistic(self, info) -> Tensor:
+        """The per-chain acceptance the dual averaging follows."""
+        return info.accept_prob
+
+    def update(self, sampler, state, info):
+        i = self.iteration
+        self.iteration += 1
+        if self.adapt_step_size:
+            sampler = sampler.with_adapted(step_size=self.dual.update(self.accept_statistic(info)))
+        for start, end in self.windows:
+            if start <= i < end:
+                self.welford.update(state.position)
+                if i == end - 1:
+                    sampler = self.end_window(sampler, state)
+        return sampler
+
+    def end_window(self, sampler, state):
+        """Set the metric from the window's draws; restart the step size on it."""
+        n = self.welford.n
+        inverse_mass = regularized_covariance(self.welford.covariance, n, self.dense)
+        sampler = sampler.with_adapted(inverse_mass_matrix=inverse_mass)
+        self.welford = Welford(state.position, self.dense)
+        if self.adapt_step_size:
+            step = initial_step_size(sampler, state, self.target, self.generator)
+            self.dual.restart(step)
+            sampler = sampler.with_adapted(step_size=step)
+        return sampler
+
+    def final(self, sampler):
+        if not self.adapt_step_size:
+            return sampler
+        return sampler.with_adapted(step_size=self.dual.final(self.initial_step))

@@ -9,9 +9,10 @@ scale and ``λ_L`` the last one's.
   Gaussian by T multiplies its variance by T). Works with ``log_prob`` or ``score`` targets.
 - **noise-conditional** (``sigma_max``, ``sigma_min``; NCSN, Song & Ermon 2019,
   https://arxiv.org/abs/1907.05600, Alg. 1): targets the noised densities through
-  ``target.score(x, sigma)`` with ``σᵢ`` geometric from sigma_max to sigma_min and
-  ``λᵢ = σᵢ``. Song & Ermon's step ``x + (αᵢ/2) s + √αᵢ z`` with ``αᵢ = ε σᵢ²/σ_L²`` is this
-  rule with ``εᵢ = αᵢ / 2``, i.e. their ε is ``2 · step_size``.
+  ``target.score(x, sigma)`` (or the autograd score of ``target.log_prob(x, sigma)``) with
+  ``σᵢ`` geometric from sigma_max to sigma_min and ``λᵢ = σᵢ``. Song & Ermon's step
+  ``x + (αᵢ/2) s + √αᵢ z`` with ``αᵢ = ε σᵢ²/σ_L²`` is this rule with
+  ``εᵢ = αᵢ / 2``, i.e. their ε is ``2 · step_size``.
 
 Every level runs ``steps_per_level`` steps; after the last level the chain keeps stepping at
 it, so ``num_warmup = sampler.schedule_length`` anneals during warm-up and then draws.
@@ -34,7 +35,7 @@ from genmcmc.samplers.base import (
     randn_like,
 )
 from genmcmc.samplers.ula import langevin_step
-from genmcmc.targets.base import score
+from genmcmc.targets.base import check_takes_level, score
 
 __all__ = ["AnnealedLangevin", "AnnealedLangevinState", "AnnealedLangevinInfo"]
 
@@ -140,7 +141,4 @@ class AnnealedLangevin(Sampler):
     def check_target(self, target: object) -> None:
         super().check_target(target)
         if self.mode == "noise_conditional" and not callable(getattr(target, "score", None)):
-            raise TypeError(
-                f"noise-conditional annealed_langevin needs target.score(x, sigma); "
-                f"{type(target).__name__} has no score method"
-            )
+            check_takes_level(target, 1)  # a noise-conditional energy log_prob(x, sigma)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any, ClassVar, NamedTuple, Protocol
 
 import torch
@@ -28,7 +29,12 @@ __all__ = ["Sampler", "Adaptation", "per_chain", "check_positive", "check_state"
 
 
 class Adaptation(Protocol):
-    """Warm-up adaptation: called by the driver after every warm-up step."""
+    """Warm-up adaptation: the driver calls ``start`` before the first warm-up step,
+    ``update`` after every warm-up step and ``final`` after the last."""
+
+    def start(self, sampler: Sampler) -> Sampler:
+        """The sampler of the first warm-up step (e.g. at a heuristic initial step size)."""
+        ...
 
     def update(self, sampler: Sampler, state: NamedTuple, info: NamedTuple) -> Sampler:
         """The sampler to use for the next warm-up step."""
@@ -69,9 +75,22 @@ class Sampler:
         """A copy with adapted values (derived from valid ones) set without re-validation,
         which would synchronise with the device at every warm-up step."""
         new = copy.copy(self)
+        new.__dict__.pop("_cache", None)
         for name, value in changes.items():
             object.__setattr__(new, name, value)
         return new
+
+    def cached(self, key: Any, make: Callable[[], Any]) -> Any:
+        """``make()``, computed once per sampler and ``key`` (a Cholesky factor, say);
+        :meth:`with_adapted` starts a fresh cache."""
+        cache = self.__dict__.setdefault("_cache", {})
+        if key not in cache:
+            cache[key] = make()
+        return cache[key]
+
+    def num_grad_evals(self, info: NamedTuple) -> int | Tensor:
+        """Score evaluations of one step per chain: an int, or ``[C]`` where chains differ."""
+        return self.grads_per_step
 
     def params(self) -> dict[str, Any]:
         """The sampler's parameters (tensors detached, on the CPU)."""

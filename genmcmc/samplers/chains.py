@@ -6,13 +6,26 @@ import csv
 import itertools
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 from torch import Tensor
 
 from genmcmc import diagnostics
 from genmcmc.samplers.base import Sampler
 
-__all__ = ["Chains", "Summary"]
+__all__ = ["Chains", "Checkpoint", "Summary"]
+
+E_BFMI_LOW = 0.3  # Stan's and ArviZ's warning threshold
+
+
+class Checkpoint(NamedTuple):
+    """What continuing a run needs: ``sample(target, None, checkpoint, n)`` goes on where the
+    run stopped. Save it with ``torch.save`` and read it with ``torch.load(path,
+    weights_only=False)`` (it holds the sampler object; load only files you trust)."""
+
+    sampler: Sampler  # frozen after warm-up
+    state: NamedTuple  # the sampler State of every chain after the last step
+    generator_state: Tensor  # the random stream after the last step (Generator.get_state())
 
 
 @dataclass
@@ -26,7 +39,14 @@ class Chains:
         num_warmup, thin: as passed to ``sample()``.
         wall_time: seconds spent in the sampling loop (warm-up included).
         num_grad_evals: score evaluations per chain, warm-up included.
+        num_grad_evals: score evaluations per chain, warm-up included (for ``nuts`` and
+            jittered trajectories, the mean over chains of the leapfrog steps each took).
         num_steps: transitions per chain, warm-up included.
+        state: the sampler State of every chain after the last step.
+        generator_state: the random stream after the last step.
+
+    ``sample(target, None, chains, n)`` continues the run (:meth:`checkpoint` keeps just
+    what that needs).
     """
 
     samples: Tensor | None
@@ -35,8 +55,10 @@ class Chains:
     num_warmup: int
     thin: int
     wall_time: float
-    num_grad_evals: int
+    num_grad_evals: int | float
     num_steps: int
+    state: NamedTuple | None = None
+    generator_state: Tensor | None = None
     name: str = "x"  # the variable's name in summaries and ArviZ
 
     @property
@@ -49,6 +71,19 @@ class Chains:
         """``[chains]`` mean acceptance probability over the kept draws."""
         accept = self.info.get("accept_prob")
         return None if accept is None else accept.float().mean(dim=0)
+
+    def checkpoint(self) -> Checkpoint:
+        """The frozen sampler, the final states and the random stream: all a continuation
+        needs, without the draws."""
+        if self.state is None:
+            raise ValueError("these Chains hold no final state to continue from")
+        return Checkpoint(self.sampler, self.state, self.generator_state)
+
+    def e_bfmi(self) -> Tensor:
+        """``[chains]`` E-BFMI of the kept draws (samplers whose Info has ``energy``)."""
+        if "energy" not in self.info:
+            raise ValueError(f"{self.sampler.name!r} records no energy; E-BFMI needs hmc/nuts")
+        return diagnostics.e_bfmi(self.info["energy"])
 
     def summary(self, max_rows: int = 50) -> Summary:
         """Per-coordinate mean, sd, MCSE, bulk/tail ESS and R-hat, plus sampler statistics."""
@@ -79,7 +114,23 @@ class Chains:
                     if key == "accept_prob"
                     else int(value.sum().item())
                 )
+        footer.update(self._tree_statistics())
         return Summary(names, columns, footer, max_rows)
+
+    def _tree_statistics(self) -> dict:
+        """NUTS's tree-depth histogram and max-depth hits; E-BFMI where energies exist."""
+        out = {}
+        if "tree_depth" in self.info:
+            depth = self.info["tree_depth"].flatten().cpu()
+            counts = depth.bincount()
+            out["tree_depth"] = {d: int(n) for d, n in enumerate(counts.tolist()) if n}
+            max_depth = getattr(self.sampler, "max_tree_depth", None)
+            out["max_tree_depth_hits"] = int((depth >= max_depth).sum()) if max_depth else 0
+        if "energy" in self.info and self.info["energy"].shape[0] >= 2:
+            bfmi = self.e_bfmi().cpu()
+            out["e_bfmi_min"] = round(bfmi.min().item(), 3)
+            out[f"chains_e_bfmi<{E_BFMI_LOW}"] = int((bfmi < E_BFMI_LOW).sum())
+        return out
 
     def to_arviz(self):
         """An ``arviz.InferenceData`` with posterior ``x (chain, draw, *event)`` and the info as

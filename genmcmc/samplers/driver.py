@@ -11,7 +11,7 @@ from torch import Tensor
 from tqdm.auto import tqdm
 
 from genmcmc.samplers.base import Sampler, check_count
-from genmcmc.samplers.chains import Chains
+from genmcmc.samplers.chains import Chains, Checkpoint
 from genmcmc.targets.base import as_target
 
 __all__ = ["sample", "make_generator"]
@@ -38,8 +38,8 @@ def make_generator(seed: int | torch.Generator | None, device: torch.device) -> 
 
 def sample(
     target: object,
-    sampler: Sampler,
-    x0: Tensor,
+    sampler: Sampler | None,
+    x0: Tensor | Chains | Checkpoint,
     num_samples: int,
     *,
     num_warmup: int = 0,
@@ -50,44 +50,54 @@ def sample(
     store: bool = True,
     store_info: bool = True,
 ) -> Chains:
-    """Run ``sampler`` on ``target`` from ``x0 [C, *event]``.
+    """Run ``sampler`` on ``target`` from ``x0 [C, *event]``, or continue a previous run.
 
     ``num_warmup`` adaptation steps (then frozen) are followed by ``num_samples * thin``
     steps, of which every ``thin``-th is kept: ``samples [num_samples, C, *event]``.
 
+    **Continuing.** ``x0`` may be the :class:`Chains` of an earlier call, or its
+    :meth:`Chains.checkpoint` (also after ``torch.save`` / ``torch.load``): the chains go on
+    from their final sampler states, without a new ``init``. ``sampler=None`` takes the run's
+    frozen (adapted) sampler; another sampler of the same class may be given (a new step
+    size, say). ``seed=None`` continues the run's random stream, so two calls of 500 draws
+    equal one call of 1000, bit for bit; an int or a generator starts another stream. A
+    ``num_warmup > 0`` adapts again from the current states. The target must be the same:
+    the states cache its log density and score.
+
     ``callback(step, state, info)`` is called after every step (warm-up included; ``step``
-    counts from 0, draws start at ``num_warmup``) with the sampler's State and Info, so long
-    runs can stream reductions (running means, image splats) with ``store=False`` (no draws)
-    and ``store_info=False`` (no per-draw info) instead of keeping every draw. Keep callbacks
-    on the device: a ``.item()`` there syncs every step. A callback that returns ``True``
-    stops sampling after that step (a wall-clock budget, say); ``Chains`` then holds the draws
-    made so far and ``num_steps`` the steps run.
+    counts from 0 in each call, draws start at ``num_warmup``) with the sampler's State and
+    Info, so long runs can stream reductions (running means, image splats) with
+    ``store=False`` (no draws) and ``store_info=False`` (no per-draw info) instead of keeping
+    every draw. Keep callbacks on the device: a ``.item()`` there syncs every step. A callback
+    that returns ``True`` stops sampling after that step (a wall-clock budget, say);
+    ``Chains`` then holds the draws made so far and ``num_steps`` the steps run.
 
     Unadjusted samplers (``ula``, ``annealed_langevin``) raise ``FloatingPointError`` naming
     the chains and the step at which a state became non-finite.
     """
-    if not isinstance(sampler, Sampler):
-        raise TypeError(
-            f"sampler must be a genmcmc sampler (genmcmc.samplers.build(name, ...)); "
-            f"got {type(sampler).__name__}"
-        )
     check_count("num_samples", num_samples, minimum=0)
     check_count("num_warmup", num_warmup, minimum=0)
     check_count("thin", thin)
     target = as_target(target)
-    generator = make_generator(seed, x0.device if isinstance(x0, Tensor) else "cpu")
-    state = sampler.init(x0, target)
+    if isinstance(x0, Chains | Checkpoint):
+        sampler, state, generator = _resume(x0, sampler, seed)
+    else:
+        _check_sampler(sampler)
+        generator = make_generator(seed, x0.device if isinstance(x0, Tensor) else "cpu")
+        state = sampler.init(x0, target)
     x = state.position
     num_chains, total = x.shape[0], num_warmup + num_samples * thin
 
     adaptation = sampler.adaptation(num_warmup, state, target, generator) if num_warmup else None
+    if adaptation is not None:
+        sampler = adaptation.start(sampler)
     samples = (
         torch.empty((num_samples, *x.shape), device=x.device, dtype=x.dtype) if store else None
     )
     info_store: dict[str, Tensor] = {}
     first_bad_step = torch.full((num_chains,), -1, device=x.device, dtype=torch.long)
     accept_sum = torch.zeros((), device=x.device, dtype=torch.float64)
-    grad_evals = 0
+    grad_evals: int | Tensor = 0
 
     bar = tqdm(
         total=total,
@@ -101,7 +111,7 @@ def sample(
     num_draws, num_steps = num_samples, total
     for step in range(total):
         state, info = sampler.step(state, target, generator)
-        grad_evals += sampler.grads_per_step
+        grad_evals = grad_evals + sampler.num_grad_evals(info)
         if step < num_warmup:
             sampler = adaptation.update(sampler, state, info) if adaptation else sampler
             if step == num_warmup - 1 and adaptation:
@@ -132,6 +142,8 @@ def sample(
     bar.close()
     if x.device.type == "cuda":
         torch.cuda.synchronize(x.device)
+    if isinstance(grad_evals, Tensor):  # per-chain counts: their mean
+        grad_evals = float(grad_evals.double().mean())
     return Chains(
         samples=samples[:num_draws] if store else None,
         info={key: value[:num_draws] for key, value in info_store.items()},
@@ -141,11 +153,50 @@ def sample(
         wall_time=time.perf_counter() - start,
         num_grad_evals=grad_evals,
         num_steps=num_steps,
+        state=state,
+        generator_state=generator.get_state(),
     )
 
 
+def _check_sampler(sampler: object) -> None:
+    if not isinstance(sampler, Sampler):
+        raise TypeError(
+            f"sampler must be a genmcmc sampler (genmcmc.samplers.build(name, ...)); "
+            f"got {type(sampler).__name__}"
+        )
+
+
+def _resume(
+    run: Chains | Checkpoint, sampler: Sampler | None, seed: int | torch.Generator | None
+) -> tuple[Sampler, NamedTuple, torch.Generator]:
+    """The sampler, state and generator that continue ``run``."""
+    if run.state is None:
+        raise ValueError("these Chains hold no final state to continue from")
+    frozen = run.sampler
+    if sampler is None:
+        sampler = frozen
+    _check_sampler(sampler)
+    if type(sampler) is not type(frozen):
+        raise TypeError(
+            f"cannot continue a {frozen.name!r} run with a {sampler.name!r} sampler: its "
+            f"states are {type(run.state).__name__}; pass sampler=None or a "
+            f"{type(frozen).__name__}"
+        )
+    device = run.state.position.device
+    if seed is None:
+        generator = torch.Generator(device=device)
+        generator.set_state(run.generator_state)
+    else:
+        generator = make_generator(seed, device)
+    return sampler, run.state, generator
+
+
 def _store_info(store: dict[str, Tensor], info: NamedTuple, draw: int, num_samples: int) -> None:
+    """Keep the per-chain ``[C]`` fields of ``info`` (state-shaped fields, such as ChEES's
+    proposal for its adaptation, are not stored)."""
     for key, value in info._asdict().items():
+        if value.ndim != 1:
+            continue
         if key not in store:
             store[key] = torch.empty(
                 (num_samples, *value.shape), device=value.device, dtype=value.dtype

@@ -1,7 +1,8 @@
 """The leapfrog (Störmer–Verlet) integrator of Hamiltonian dynamics, on batched chains.
 
-For ``H(x, p) = −log p(x) + ½ pᵀ M⁻¹ p`` with a diagonal inverse mass matrix ``M⁻¹``:
-``p ← p + (ε/2) ∇log p(x);  x ← x + ε M⁻¹ p;  p ← p + (ε/2) ∇log p(x)``. Symplectic and
+For ``H(x, p) = −log p(x) + ½ pᵀ Σ p`` with the inverse mass matrix ``Σ = M⁻¹`` of a
+:class:`~genmcmc.samplers.metric.Metric`:
+``p ← p + (ε/2) ∇log p(x);  x ← x + ε Σ p;  p ← p + (ε/2) ∇log p(x)``. Symplectic and
 time-reversible; the energy error is O(ε²) over a fixed trajectory length.
 """
 
@@ -11,10 +12,11 @@ from typing import NamedTuple
 
 from torch import Tensor
 
-from genmcmc.samplers.base import per_chain, select, sum_event
+from genmcmc.samplers.base import per_chain, select
+from genmcmc.samplers.metric import Metric
 from genmcmc.targets.base import log_prob_and_score
 
-__all__ = ["leapfrog", "kinetic_energy", "Trajectory"]
+__all__ = ["leapfrog", "Trajectory"]
 
 
 class Trajectory(NamedTuple):
@@ -24,34 +26,29 @@ class Trajectory(NamedTuple):
     score: Tensor  # [C, *event]
 
 
-def kinetic_energy(momentum: Tensor, inverse_mass_matrix: Tensor | None) -> Tensor:
-    """``½ pᵀ M⁻¹ p`` per chain: ``[C]``."""
-    weighted = momentum**2 if inverse_mass_matrix is None else inverse_mass_matrix * momentum**2
-    return 0.5 * sum_event(weighted)
-
-
 def leapfrog(
     target: object,
     position: Tensor,
     momentum: Tensor,
     score: Tensor,
     step_size: float | Tensor,
-    inverse_mass_matrix: Tensor | None,
+    metric: Metric,
     num_steps: int,
     steps_per_chain: Tensor | None = None,
 ) -> Trajectory:
     """Integrate ``num_steps`` leapfrog steps from ``(position, momentum)``.
 
-    ``score`` is ∇log p at ``position`` (cached by the caller). ``steps_per_chain [C]`` (each
-    in ``1..num_steps``) stops chain ``c`` after its own number of steps; the other chains go
-    on. Costs ``num_steps`` batched log_prob + score evaluations.
+    ``score`` is ∇log p at ``position`` (cached by the caller); ``step_size`` a float or a
+    ``[C]`` tensor (a negative entry integrates that chain backward in time).
+    ``steps_per_chain [C]`` (each in ``1..num_steps``) stops chain ``c`` after its own number
+    of steps; the other chains go on. Costs ``num_steps`` batched log_prob + score
+    evaluations.
     """
     eps = per_chain(step_size, position)
     x, p, s, lp = position, momentum, score, None
     for i in range(num_steps):
         p_half = p + (0.5 * eps) * s
-        velocity = p_half if inverse_mass_matrix is None else inverse_mass_matrix * p_half
-        x_new = x + eps * velocity
+        x_new = x + eps * metric.velocity(p_half)
         lp_new, s_new = log_prob_and_score(target, x_new)
         p_new = p_half + (0.5 * eps) * s_new
         if steps_per_chain is None or i == 0:

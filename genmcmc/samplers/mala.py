@@ -1,9 +1,10 @@
 """Metropolis-adjusted Langevin (Roberts & Tweedie 1996, https://doi.org/10.2307/3318418).
 
-Proposes the ULA move ``x' = x + ε ∇log p(x) + √(2ε) ξ`` and accepts it with the
-Metropolis–Hastings ratio for the asymmetric Gaussian proposal
-``q(x' | x) = N(x'; x + ε ∇log p(x), 2ε I)``. One log_prob + score evaluation per step: the
-current state's value and score are cached in the state.
+Proposes the (preconditioned) ULA move ``x' = x + ε Σ ∇log p(x) + √(2ε) Σ^½ ξ`` and accepts
+it with the Metropolis–Hastings ratio for the asymmetric Gaussian proposal
+``q(x' | x) = N(x'; x + ε Σ ∇log p(x), 2ε Σ)``, where ``Σ = M⁻¹`` is the metric
+(:mod:`~genmcmc.samplers.metric`; the identity by default). One log_prob + score evaluation
+per step: the current state's value and score are cached in the state.
 """
 
 from __future__ import annotations
@@ -14,11 +15,9 @@ from typing import ClassVar, NamedTuple
 import torch
 from torch import Tensor
 
-from genmcmc.samplers.adaptation import StepSizeAdaptation
+from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import (
     Sampler,
-    check_positive,
-    check_probability,
     metropolis,
     nonfinite_proposal,
     per_chain,
@@ -26,6 +25,7 @@ from genmcmc.samplers.base import (
     select,
     sum_event,
 )
+from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
 from genmcmc.samplers.ula import langevin_step
 from genmcmc.targets.base import log_prob_and_score
 
@@ -48,12 +48,19 @@ class MALAInfo(NamedTuple):
 class MALA(Sampler):
     """MALA with step size ``step_size`` (ε; float or ``[C]`` tensor).
 
-    Warm-up dual-averages ``step_size`` toward acceptance ``target_accept`` (0.574, optimal
-    for MALA: Roberts & Rosenthal 1998, https://doi.org/10.1111/1467-9868.00123).
+    Warm-up is Stan's windowed adaptation, as ``hmc``'s: ``step_size`` is dual-averaged
+    toward acceptance ``target_accept`` (0.574, optimal for MALA: Roberts & Rosenthal 1998,
+    https://doi.org/10.1111/1467-9868.00123) and, with ``adapt_mass_matrix``, the metric
+    ``inverse_mass_matrix`` (``metric="diag"`` or ``"dense"``) is the regularised covariance
+    of each slow window. ``per_chain_step_size`` adapts one step size per chain.
     """
 
     step_size: float | Tensor = 0.01
+    inverse_mass_matrix: Tensor | None = None
+    metric: str = "diag"
     adapt_step_size: bool = True
+    adapt_mass_matrix: bool = True
+    per_chain_step_size: bool = False
     target_accept: float = 0.574
 
     name: ClassVar[str] = "mala"
@@ -61,25 +68,27 @@ class MALA(Sampler):
     adjusted: ClassVar[bool] = True
 
     def __post_init__(self):
-        check_positive("step_size", self.step_size)
-        check_probability("target_accept", self.target_accept)
+        validate_metric_fields(self)
 
     def init(self, x0: Tensor, target: object) -> MALAState:
         x0, lp, s = self.initial_values(x0, target, log_prob=True, score=True)
+        check_metric_shape(self.inverse_mass_matrix, self.metric, x0)
         return MALAState(x0, lp, s)
 
     def step(
         self, state: MALAState, target: object, generator: torch.Generator
     ) -> tuple[MALAState, MALAInfo]:
-        x, eps = state.position, per_chain(self.step_size, state.position)
+        x, metric = state.position, metric_of(self, state.position)
         noise = randn_like(x, generator)
-        y = langevin_step(x, state.score, self.step_size, noise)
+        drift, scaled_noise = metric.velocity(state.score), metric.scale_noise(noise)
+        y = langevin_step(x, drift, self.step_size, scaled_noise)
         lp_y, s_y = log_prob_and_score(target, y)
-        # log q(y | x) − log q(x | y) for q(b | a) = N(b; a + ε s(a), 2ε I), constants dropped:
-        # y − x − ε s(x) = √(2ε) ξ, so the forward term is −|ξ|²/2.
+        # log q(y | x) − log q(x | y) for q(b | a) = N(b; a + ε Σ s(a), 2ε Σ), constants
+        # dropped: y − x − ε Σ s(x) = √(2ε) Σ^½ ξ, so the forward term is −|ξ|²/2.
         log_q_forward = -0.5 * sum_event(noise.square())
-        eps_per_chain = per_chain(self.step_size, lp_y)  # [C] (or a float)
-        log_q_reverse = -sum_event((x - y - eps * s_y).square()) / (4.0 * eps_per_chain)
+        eps = per_chain(self.step_size, x)
+        reverse = x - y - eps * metric.velocity(s_y)
+        log_q_reverse = -metric.inverse_quadratic(reverse) / (4.0 * per_chain(self.step_size, lp_y))
         log_alpha = (lp_y - state.log_prob) + log_q_reverse - log_q_forward
         # the reverse term is finite exactly where the proposal's score is
         nonfinite = nonfinite_proposal(lp_y) | (
@@ -93,7 +102,10 @@ class MALA(Sampler):
         )
         return new_state, MALAInfo(accept_prob, accepted, nonfinite.long())
 
+    def heuristic_kernel(self) -> MALA:
+        return self
+
     def adaptation(self, num_warmup, state, target, generator):
-        if not self.adapt_step_size or num_warmup < 1:
+        if num_warmup < 1 or not (self.adapt_step_size or self.adapt_mass_matrix):
             return None
-        return StepSizeAdaptation(self, "step_size", self.target_accept, state.position)
+        return WindowAdaptation(self, state, target, generator, num_warmup)

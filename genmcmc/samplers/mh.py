@@ -49,12 +49,15 @@ class MH(Sampler):
         scale: standard deviation of the default Gaussian random walk, float or ``[C]``.
         proposal: a :mod:`~genmcmc.samplers.proposals` object; overrides ``scale``.
         adapt_scale: adapt ``scale`` during warm-up (only for the default random walk).
+        per_chain_step_size: adapt one ``scale`` per chain (a ``[C]`` result) instead of one
+            shared by all chains.
         target_accept: warm-up acceptance goal; ``None`` means 0.234 (0.44 when d = 1).
     """
 
     scale: float | Tensor = 1.0
     proposal: Proposal | None = None
     adapt_scale: bool = True
+    per_chain_step_size: bool = False
     target_accept: float | None = None
 
     name: ClassVar[str] = "mh"

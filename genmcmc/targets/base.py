@@ -28,6 +28,7 @@ __all__ = [
     "from_score",
     "provides",
     "check_provides",
+    "check_takes_level",
     "log_prob",
     "log_prob_and_score",
     "score",
@@ -151,7 +152,7 @@ def score(target: object, x: Tensor, *level: Tensor) -> Tensor:
             )
         return out.detach()
     if level:
-        _check_takes_level(target, len(level))
+        check_takes_level(target, len(level))
         return _autograd_log_prob_and_score(target, x, *level)[1]
     return log_prob_and_score(target, x)[1]
 
@@ -189,7 +190,7 @@ def _autograd_log_prob_and_score(
     return out.detach(), grad.detach()
 
 
-def _check_takes_level(target: object, num_levels: int) -> None:
+def check_takes_level(target: object, num_levels: int) -> None:
     """``TypeError`` unless the target's log density takes ``x`` and ``num_levels`` noise
     levels (a level must never be dropped silently)."""
     fn = target.fn if isinstance(target, _LogProbFn) else target.log_prob
