@@ -5,13 +5,17 @@ DEPS := torch, torchvision, lightning, hydra, sklearn, matplotlib, tqdm
 HAVE_PKG := $(PYTHON) -c "import importlib.metadata as m; m.version('genmcmc'); import $(DEPS)"
 HAVE_DEV := $(PYTHON) -c "import importlib.metadata as m; m.version('genmcmc'); import $(DEPS), pytest, arviz"
 
-.PHONY: install install-dev demo demo-mcmc demo-render test test-all lint bench
+.PHONY: install install-dev install-bench demo demo-mcmc demo-render test test-all lint bench bench-peers
 
 install:
 	@$(HAVE_PKG) 2>/dev/null || $(PYTHON) -m pip install -e .
 
 install-dev:
 	@$(HAVE_DEV) 2>/dev/null && $(PYTHON) -m ruff --version >/dev/null 2>&1 || $(PYTHON) -m pip install -e ".[dev]"
+
+# The peers of the side-by-side benchmarks (JAX, BlackJAX, NumPyro, Pyro): the [bench] extra.
+install-bench: install
+	@$(PYTHON) -c "import jax, blackjax, numpyro, optax, pyro" 2>/dev/null || $(PYTHON) -m pip install -e ".[bench]"
 
 DEMO := outputs/demo
 
@@ -40,8 +44,12 @@ test-all: install-dev
 lint: install-dev
 	$(PYTHON) -m ruff check .
 
-bench: install
+bench: install bench-peers
 	$(PYTHON) benchmarks/samplers.py
 	$(PYTHON) benchmarks/optim.py
 	$(PYTHON) benchmarks/generative.py
 	$(PYTHON) benchmarks/render.py
+
+# NUTS / ChEES / HMC / MALA against NumPyro, BlackJAX and Pyro (about an hour on 2 cores).
+bench-peers: install-bench
+	$(PYTHON) benchmarks/samplers.py --peers

@@ -3,10 +3,14 @@
     python benchmarks/samplers.py                  # full run, writes benchmarks/RESULTS.md
     python benchmarks/samplers.py --quick          # smoke run (<= 1 min), prints only
     python benchmarks/samplers.py --device cuda --output benchmarks/RESULTS.md
+    python benchmarks/samplers.py --peers          # vs NumPyro, BlackJAX, Pyro ([bench] extra):
+                                                   # its own block of benchmarks/RESULTS.md
 
-Sections: 1. throughput, 2. adapted HMC efficiency, 3. MALA overhead, 4. host-device syncs;
-times are never asserted, but the run exits with status 1 if an adjusted sampler syncs in the
-``sample()`` loop with progress=False (section 4).
+Sections: 1. throughput, 2. adapted HMC efficiency, 3. MALA overhead, 4. host-device syncs
+(NUTS: per doubling, not per leapfrog step); with ``--peers``, 5. NUTS / ChEES / HMC against
+the peers on the same targets (benchmarks/peers.py) and MALA's throughput against BlackJAX's.
+Times are never asserted, but the run exits with status 1 if an adjusted sampler syncs in the
+``sample()`` loop with progress=False more than allowed (section 4).
 """
 
 from __future__ import annotations
@@ -34,6 +38,9 @@ from genmcmc.samplers import MALA, SAMPLERS, build, sample
 from genmcmc.samplers.driver import REFRESH_EVERY
 from genmcmc.targets import Gaussian
 from genmcmc.targets.base import from_log_prob, log_prob_and_score
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # report.py and peers.py beside this
+from report import Section, load_cell, write_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SHAPES = [(c, d) for c in (1, 64, 4096) for d in (2, 100)]
@@ -67,6 +74,8 @@ def fixed_params(name: str, d: int) -> dict:
         "mala": {"step_size": round(0.8 * d ** (-1 / 3), 4)},
         "annealed_langevin": {"step_size": 0.01, "initial_temperature": 10.0},
         "hmc": {"step_size": 0.2, "num_steps": 10},
+        "nuts": {"step_size": 0.2, "max_tree_depth": 10},
+        "chees": {"step_size": 0.2, "trajectory_length": 2.0},
     }[name]
 
 
@@ -114,6 +123,13 @@ def best_times(fns: list, minimum: int, budget_s: float, what: str) -> tuple[lis
             times[i].append(fns[i]())
 
 
+def grads_per_step(name: str, target) -> float:
+    """Score evaluations per transition and chain, measured (NUTS's and ChEES's vary)."""
+    x0 = start_state(64, 100, torch.device("cpu"))
+    sampler = build(name, **fixed_params(name, 100))
+    return sample(target, sampler, x0, 5, progress=False, seed=0).num_grad_evals / 5
+
+
 def throughput(cfg, device) -> list[str]:
     cases = {}
     for title, target in TARGETS.items():
@@ -136,7 +152,8 @@ def throughput(cfg, device) -> list[str]:
         f"calls of about {cfg.call_s} s; 2 untimed calls, then the {how}. Load average after: "
         f"{loadavg()}. Parameters at d = 100: "
         + "; ".join(f"`{name}` {fixed_params(name, 100)}" for name in SAMPLERS)
-        + ". *per gradient*: `grads_per_step` x chain-steps/s."
+        + ". *per gradient*: score evaluations per step (`Chains.num_grad_evals` / steps of a "
+        "5-step run at C = 64, d = 100) x chain-steps/s."
     )
     out = ["## 1. Throughput: chain-steps/s", "", text, ""]
     for title in TARGETS:
@@ -144,7 +161,7 @@ def throughput(cfg, device) -> list[str]:
         for name in SAMPLERS:
             steps = [c / best[title, name, c, d] for c, d in SHAPES]
             rows.append([f"`{name}`", *map(rate, steps)])
-            grads = build(name, **fixed_params(name, 2)).grads_per_step
+            grads = grads_per_step(name, target)
             if grads > 1:
                 rows.append([f"`{name}` per gradient", *(rate(grads * s) for s in steps)])
         header = "sampler|" + "|".join(f"C={c}, d={d}" for c, d in SHAPES)
@@ -175,7 +192,7 @@ def hmc_efficiency(cfg, device) -> list[str]:
         draws = chains.samples.double()
         ess = float(diagnostics.ess_bulk(draws).min())
         grads = chains.num_grad_evals * c
-        draw_grads = cfg.hmc_steps * chains.sampler.grads_per_step * c
+        draw_grads = cfg.hmc_steps * chains.sampler.num_steps * c
         rows.append(
             [label, f"{ess:.0f}", f"{float(diagnostics.rhat(draws).max()):.3f}"]
             + [f"{seconds:.2f}", f"{ess / seconds:.0f}", f"{ess / grads:.2e}"]
@@ -312,10 +329,13 @@ def sync_section(device) -> tuple[list[str], list[str]]:
     for label, make in makers.items():
         init, quiet, quiet_at = loop_syncs(make(), False, device)
         _, shown, shown_at = loop_syncs(make(), True, device)  # a fresh sampler: no caches
+        # NUTS asks once per doubling whether a chain still builds: <= max_tree_depth a step
+        allowed = 100 * make().max_tree_depth if label == "nuts" else 0
         if label == control:
             ok, check = quiet >= 100, "detected" if quiet >= 100 else "FAIL: not detected"
         elif make().adjusted:
-            ok, check = quiet == 0, "PASS" if quiet == 0 else "FAIL"
+            ok = quiet <= allowed
+            check = ("PASS" if ok else "FAIL") + (f" ({quiet / 100:.1f} per step)" * bool(allowed))
         else:
             ok, check = True, "unadjusted: not checked"
         failures += [] if ok else [label]
@@ -326,13 +346,173 @@ def sync_section(device) -> tuple[list[str], list[str]]:
         "fresh sampler (C = 64, d = 2, log_prob-only N(0, I), num_warmup = 0). *init*: "
         "`sampler.init`; *loop*: the rest of `sample()`; *after steps*: k where a sync "
         f"followed the k-th step (0: inside the first). REFRESH_EVERY = {REFRESH_EVERY}. An "
-        "adjusted sampler syncing in the loop with progress=False fails the run, as does a "
+        "adjusted sampler syncing in the loop with progress=False fails the run (NUTS: more "
+        "than one sync per doubling, `max_tree_depth` per transition), as does a "
         "missed negative control (a MALA that calls `float()` on its acceptance every step). "
         "On the CPU these are candidate syncs: a tensor that stays on the host under CUDA "
         "does not synchronise there."
     )
     header = "sampler|init|loop, progress=False|after steps|loop, progress=True|after steps|check"
     return section("## 4. Host-device syncs in the `sample()` loop", text, header, rows), failures
+
+
+PEER_SETTINGS = {  # name: (full run, --quick)
+    "chains": (64, 8),
+    "warmup": (500, 100),
+    "draws": (500, 100),
+    "repeats": (5, 1),  # timed runs of each configuration (median); Pyro: see PYRO_REPEATS
+    "pyro_chains": (4, 2),
+    "mala_steps": (200, 20),
+}
+PYRO_REPEATS = 1  # Pyro runs its chains one after another in Python: ~100x slower per chain
+GENMCMC_RUNS = {  # label: (registry name, parameters)
+    "genmcmc nuts": ("nuts", {}),
+    "genmcmc chees": ("chees", {}),
+    "genmcmc hmc (10 steps)": ("hmc", {"num_steps": 10}),
+}
+PEER_RUNS = {  # label: (peers.RUNNERS key, kwargs)
+    "numpyro nuts": ("numpyro_nuts", {}),
+    "numpyro hmc (10 steps)": ("numpyro_hmc", {"num_steps": 10}),
+    "blackjax nuts": ("blackjax_nuts", {}),
+    "blackjax chees": ("blackjax_chees", {}),
+    "pyro nuts": ("pyro_nuts", {}),
+}
+
+
+def run_genmcmc(name: str, params: dict, target, chains: int, warmup: int, draws: int,
+                repeats: int) -> dict:  # fmt: skip
+    """genmcmc on a ``benchmarks.peers.Target`` (its torch log density, score by autograd,
+    float32, the peers' starting points): the median wall time of ``repeats`` identical
+    seeded ``sample()`` calls (warm-up, its step-size heuristic and sampling included)."""
+    from peers import initial_positions
+
+    x0 = torch.from_numpy(initial_positions(chains, target.dim, 0))
+    density = from_log_prob(target.torch_log_density())
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run = sample(density, build(name, **params), x0, draws, num_warmup=warmup, seed=0,
+                     progress=False)  # fmt: skip
+        times.append(time.perf_counter() - start)
+    steps = run.info.get("num_leapfrog", run.info.get("num_integration_steps"))
+    return {
+        "draws": run.samples.numpy(),
+        "wall_s": float(sorted(times)[len(times) // 2]),
+        "num_grad_evals": round(run.num_grad_evals * chains),
+        "draw_grads": int(steps.sum()) if steps is not None else None,
+        "accept": float(run.info["accept_prob"].mean()),
+        "divergences": int(run.info["divergent"].sum()),
+        "step_size": float(torch.as_tensor(run.sampler.step_size).double().mean()),
+    }
+
+
+def peer_section(cfg) -> list[str]:
+    """Section 5: min bulk ESS per second and per gradient of genmcmc's NUTS, ChEES-HMC and
+    HMC against NumPyro's, BlackJAX's and Pyro's on the same targets, starts and settings."""
+    import peers
+
+    peers.REPEATS = cfg.repeats
+    chains, warmup, draws = cfg.chains, cfg.warmup, cfg.draws
+    rows, ratios = [], []
+    for target in peers.targets():
+        results = {}
+        for label, (name, params) in GENMCMC_RUNS.items():
+            print(time.strftime("%X"), target.name, label, file=sys.stderr)
+            with Section() as timed:
+                results[label] = run_genmcmc(name, params, target, chains, warmup, draws,
+                                             cfg.repeats)  # fmt: skip
+            results[label]["load"] = load_cell(timed.record())
+        for label, (key, kwargs) in PEER_RUNS.items():
+            print(time.strftime("%X"), target.name, label, file=sys.stderr)
+            pyro = key.startswith("pyro")
+            size = {"num_chains": cfg.pyro_chains if pyro else chains}
+            if pyro:
+                peers.REPEATS = PYRO_REPEATS
+            with Section() as timed:
+                out = peers.RUNNERS[key](target, **size, num_warmup=warmup, num_samples=draws,
+                                         **kwargs)  # fmt: skip
+            peers.REPEATS = cfg.repeats
+            out["load"] = load_cell(timed.record())
+            results[label] = out
+        for out in results.values():
+            out["ess"] = float(diagnostics.ess_bulk(torch.tensor(out["draws"]).double()).min())
+            out["ess_s"] = out["ess"] / out["wall_s"]
+            out["ess_grad"] = out["ess"] / out["num_grad_evals"]
+        jax = [v for k, v in results.items() if k.split()[0] in ("numpyro", "blackjax")]
+        best_s, best_grad = max(v["ess_s"] for v in jax), max(v["ess_grad"] for v in jax)
+        pyro = results["pyro nuts"]
+        for label, out in results.items():
+            rows.append(
+                [target.name, label, out["draws"].shape[1], f"{out['wall_s']:.2f}",
+                 f"{out['ess']:.0f}", f"{out['ess_s']:.1f}", f"{out['ess_grad']:.2e}",
+                 f"{out['accept']:.3f}", out["divergences"], f"{out['step_size']:.3g}",
+                 out["load"]]
+            )  # fmt: skip
+        for label in GENMCMC_RUNS:
+            out = results[label]
+            ratios.append(
+                [target.name, label, f"{out['ess_s'] / best_s:.2f}x",
+                 f"{out['ess_grad'] / best_grad:.2f}x", f"{out['ess_s'] / pyro['ess_s']:.1f}x"]
+            )  # fmt: skip
+    mala = mala_vs_blackjax(cfg)
+    versions = ", ".join(f"{k} {v}" for k, v in peers.versions().items())
+    text = (
+        f"{chains} chains ({cfg.pyro_chains} for Pyro, whose chains run one after another in "
+        f"Python), {warmup} warm-up steps + {draws} draws, float32, starts x0 ~ N(0, I) shared "
+        "by all (`peers.initial_positions`), the same log densities "
+        "(`peers.Target.jax_log_density` / `torch_log_density`, scores by autograd / "
+        "`jax.grad`), every library with its default warm-up: NumPyro and BlackJAX NUTS adapt "
+        "per chain (vmapped Stan windows), BlackJAX ChEES across chains (diagonal metric on), "
+        "genmcmc pools the chains (one step size, one metric), Pyro per chain. Targets: "
+        "N(0, Σ) in 100-d with variances log-spaced 0.1…10, diagonal and rotated (a fixed "
+        "Haar rotation), and Bayesian logistic regression on scikit-learn's breast-cancer data "
+        "(standardised, intercept, N(0, 1) priors, d = 31). min ESS: the smallest bulk ESS over "
+        "the coordinates, by `genmcmc.diagnostics.ess_bulk` for every library. Seconds: the "
+        f"median of {cfg.repeats} identical seeded runs (warm-up + sampling, JAX's compilation "
+        f"excluded; Pyro: {PYRO_REPEATS} run), `peers.py` and `run_genmcmc` say how. ESS/grad: "
+        "min ESS over the gradient evaluations of all chains, warm-up included (each chain's "
+        f"own count). Versions: {versions}."
+    )
+    header = "target|sampler|chains|seconds|min ESS|min ESS/s|min ESS/grad|accept|divergent|"
+    header += "step size|load start → end|other cores"
+    out = section("## 5. NUTS, ChEES and HMC against NumPyro, BlackJAX and Pyro", text, header,
+                  rows)  # fmt: skip
+    out += section(
+        "### Ratios",
+        "genmcmc's min ESS/s and min ESS/grad over the best JAX peer's (NumPyro or BlackJAX, "
+        "any sampler) on the same target; and ESS/s over Pyro NUTS's. Goals: ≥ 1.0x the best "
+        "JAX peer in ESS/s, ≥ 20x Pyro.",
+        "target|genmcmc sampler|ESS/s vs best JAX|ESS/grad vs best JAX|ESS/s vs Pyro",
+        ratios,
+    )
+    return out + mala
+
+
+def mala_vs_blackjax(cfg) -> list[str]:
+    """MALA chain-steps/s at 4096 x 100 (N(0, I), autograd / jax.grad), the same step size."""
+    import peers
+
+    c, d, n = 4096, 100, cfg.mala_steps
+    step_size = fixed_params("mala", d)["step_size"]
+    target = from_log_prob(std_normal_log_prob)
+    mala = build("mala", step_size=step_size)
+    x = start_state(c, d, torch.device("cpu"))
+    rows = []
+    for repeat in range(cfg.repeats):
+        ours = sample(target, mala, x, n, progress=False, seed=repeat, store=False)
+        theirs = peers.blackjax_mala_throughput(c, d, step_size, n, seed=repeat)
+        rows.append([repeat + 1, rate(c * n / ours.wall_time), rate(theirs["chain_steps_per_s"]),
+                     f"{c * n / ours.wall_time / theirs['chain_steps_per_s']:.2f}x"])  # fmt: skip
+    ratios = sorted(float(r[3][:-1]) for r in rows)
+    text = (
+        f"C = {c}, d = {d}, float32, N(0, I) by its log density (autograd / jax.grad), step size "
+        f"{step_size}, {n} steps per run, no draws stored (genmcmc: `sample(..., store=False)`, "
+        "`Chains.wall_time`; BlackJAX: a compiled `lax.scan` of vmapped `blackjax.mala` steps, "
+        f"`peers.blackjax_mala_throughput`), alternating, {cfg.repeats} runs each. **Median "
+        f"ratio {ratios[len(ratios) // 2]:.2f}x** (goal ≥ 1.0x). Load average after: {loadavg()}."
+    )
+    header = "run|genmcmc chain-steps/s|BlackJAX chain-steps/s|ratio"
+    return section("### MALA throughput against BlackJAX", text, header, rows)
 
 
 def git(*args: str) -> str | None:
@@ -371,16 +551,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="smoke run (<= 1 min)")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--output", help="report file (default RESULTS.md here; --quick: none)")
+    parser.add_argument(
+        "--peers", action="store_true", help="only section 5, against NumPyro/BlackJAX/Pyro"
+    )
     args = parser.parse_args(argv)
     if args.device == "cuda" and not torch.cuda.is_available():
         parser.error("--device cuda: CUDA is not available")
     output = args.output or (None if args.quick else str(ROOT / "benchmarks" / "RESULTS.md"))
     device = torch.device(args.device)
-    cfg = SimpleNamespace(**{name: values[args.quick] for name, values in SETTINGS.items()})
     began = time.perf_counter()
     command = " ".join(["python benchmarks/samplers.py", *(sys.argv[1:] if argv is None else argv)])
     lines = header(command, device)
     lines += ["**Quick smoke run: short timings, not for comparison.**", ""] * args.quick
+    if args.peers:  # its own block: section 5's title, then this run's header lines
+        cfg = SimpleNamespace(**{k: v[args.quick] for k, v in PEER_SETTINGS.items()})
+        peers = peer_section(cfg)
+        block = peers[:2] + lines[2:] + peers[2:]
+        block.append(f"Total {time.perf_counter() - began:.0f} s; load average: {loadavg()}.")
+        report = "\n".join(block)
+        print(report)
+        if output:
+            write_block(Path(output), "peers", report)
+            print(f"wrote the peers block of {output}", file=sys.stderr)
+        return 0
+    cfg = SimpleNamespace(**{name: values[args.quick] for name, values in SETTINGS.items()})
     lines += throughput(cfg, device) + hmc_efficiency(cfg, device) + mala_overhead(cfg, device)
     syncs, failures = sync_section(device)
     total = f"Total {time.perf_counter() - began:.0f} s; load average at the end: {loadavg()}.\n"

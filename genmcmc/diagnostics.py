@@ -316,9 +316,9 @@ def mcse_sd(x: Tensor) -> Tensor:
 
 def e_bfmi(energy: Tensor) -> Tensor:
     """Energy Bayesian fraction of missing information of each chain (Betancourt 2016,
-    https://arxiv.org/abs/1604.00695, eq. 7; ArviZ's ``bfmi``): the mean squared change of
-    the Hamiltonian between draws over its variance. Below 0.3 the momentum resampling
-    explores the energy levels poorly (heavy tails, a funnel).
+    https://arxiv.org/abs/1604.00695, eq. 7; ArviZ's ``bfmi``): the sum of the squared
+    changes of the Hamiltonian between draws over the sum of its squared deviations. Below
+    0.3 the momentum resampling explores the energy levels poorly (heavy tails, a funnel).
 
     ``energy``: the HMC/NUTS Info ``energy``, ``[draws, chains]`` -> ``[chains]``.
     """
@@ -328,7 +328,8 @@ def e_bfmi(energy: Tensor) -> Tensor:
             f"e_bfmi needs energies of shape [draws >= 2, chains]; got {tuple(energy.shape)}"
         )
     energy = energy.double()
-    return energy.diff(dim=0).square().mean(0) / energy.var(0, correction=0)
+    deviation = energy - energy.mean(0)
+    return energy.diff(dim=0).square().sum(0) / deviation.square().sum(0)
 
 
 def summarize(x: Tensor) -> dict[str, Tensor]:

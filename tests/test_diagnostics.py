@@ -229,3 +229,20 @@ def test_rhat_flags_chains_that_disagree():
     x = torch.from_numpy(DATASETS["different_means"])
     assert diag.rhat(x) > 1.5
     assert diag.rhat(torch.from_numpy(DATASETS["iid"])) < 1.01
+
+
+def test_e_bfmi_matches_arviz(az):
+    """E-BFMI per chain equals ``arviz.bfmi`` on energies ``[draws, chains]`` (ArviZ takes
+    ``(chain, draw)``); an energy that is a random walk across draws gives a low value."""
+    rng = np.random.default_rng(3)
+    energies = {
+        "iid": rng.standard_normal((500, 4)),
+        "random_walk": rng.standard_normal((500, 4)).cumsum(0),
+    }
+    for name, energy in energies.items():
+        expected = np.asarray(az.bfmi(energy.T))
+        torch.testing.assert_close(diag.e_bfmi(torch.tensor(energy)).numpy(), expected, msg=name)
+    assert float(diag.e_bfmi(torch.tensor(energies["iid"])).min()) > 1.5
+    assert float(diag.e_bfmi(torch.tensor(energies["random_walk"])).max()) < 0.3
+    with pytest.raises(ValueError, match="draws >= 2, chains"):
+        diag.e_bfmi(torch.zeros(1, 4))

@@ -736,6 +736,12 @@ NONFINITE_CASES = [
     ("hmc", "nan_log_prob"),
     ("hmc", "inf_log_prob"),
     ("hmc", "nan_score"),
+    ("nuts", "nan_log_prob"),
+    ("nuts", "inf_log_prob"),
+    ("nuts", "nan_score"),
+    ("chees", "nan_log_prob"),
+    ("chees", "inf_log_prob"),
+    ("chees", "nan_score"),
 ]
 
 
@@ -743,6 +749,8 @@ BIG_STEPS = {
     "mh": {"scale": 1.0},
     "mala": {"step_size": 0.5},
     "hmc": {"step_size": 0.5, "num_steps": 3},
+    "nuts": {"step_size": 0.5, "max_tree_depth": 4},
+    "chees": {"step_size": 0.5, "trajectory_length": 1.5},
 }
 
 
@@ -752,10 +760,15 @@ def check_nonfinite_rejected(chains: Chains, key: str) -> None:
     assert bool(torch.isfinite(chains.samples).all())
     assert bool((chains.samples[..., 0] <= 0.5).all())
     bad = nonfinite.bool()
+    if key == "nuts":  # a non-finite leaf is a divergence; the draw comes from before it
+        assert bool(chains.info["divergent"][bad].all())
+        assert float((chains.samples[1:] != chains.samples[:-1]).any(-1).double().mean()) > 0.1
+        assert "num_nonfinite" in str(chains.summary())
+        return
     assert not bool(chains.info["accepted"][bad].any())
     assert bool((chains.info["accept_prob"][bad] == 0).all())
     assert chains.info["accepted"].double().mean() > 0.1  # the chains still move elsewhere
-    if key.startswith("hmc"):
+    if key.startswith("hmc") or key == "chees":
         assert bool(chains.info["divergent"][bad].all())
     assert "num_nonfinite" in str(chains.summary())
 

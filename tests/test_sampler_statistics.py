@@ -1,5 +1,5 @@
-"""Statistical correctness of the registry samplers: ``mh``, ``mala``, ``hmc``, ``ula`` and
-``annealed_langevin``.
+"""Statistical correctness of the registry samplers: ``mh``, ``mala``, ``hmc``, ``nuts``,
+``chees``, ``ula`` and ``annealed_langevin``.
 
 How the checks are built (DESIGN.md, "Tests"):
 
@@ -205,6 +205,9 @@ RUNS = {
     "mh": Run(warmup=200, draws=300, thin=5),
     "mala": Run(warmup=200, draws=300, thin=5),
     "hmc": Run({"num_steps": 10}, warmup=200, draws=150, thin=2),
+    # NUTS's draws are nearly independent: fewer, unthinned; its trees cost 2^depth steps.
+    "nuts": Run(warmup=150, draws=100, thin=1),
+    "chees": Run(warmup=200, draws=150, thin=2),
     "ula": Run(draws=300, thin=5),  # chains and burn-in per case
 }
 MCSE_RATIO_MIN = 0.75  # ESS-based MCSE / between-chain standard error, lowest accepted
@@ -347,7 +350,7 @@ def assert_all_fail(z: dict[str, Tensor], label: str, families=None) -> None:
     )
 
 
-SAMPLER_NAMES = ["mh", "mala", "hmc", "ula"]
+SAMPLER_NAMES = ["mh", "mala", "hmc", "nuts", "chees", "ula"]
 
 
 # --- moments per sampler and target --------------------------------------------------------
@@ -420,6 +423,8 @@ HARD_RUNS = {
     "mh": Run(chains=2000, warmup=1000, draws=2000, thin=5),
     "mala": Run(chains=2000, warmup=1000, draws=2000, thin=5),
     "hmc": Run({"num_steps": 10}, chains=2000, warmup=1000, draws=1000, thin=1),
+    "nuts": Run(chains=1000, warmup=1000, draws=500, thin=1),
+    "chees": Run(chains=2000, warmup=1000, draws=1000, thin=1),
 }
 
 
@@ -447,16 +452,22 @@ INVARIANCE = {
         "mh": ({"scale": 1.0}, 5),
         "mala": ({"step_size": 0.1}, 3),
         "hmc": ({"step_size": 0.5, "num_steps": 5}, 1),
+        "nuts": ({"step_size": 0.5, "max_tree_depth": 6}, 1),
+        "chees": ({"step_size": 0.5, "trajectory_length": 2.5}, 2),
     },
     "banana": {
         "mh": ({"scale": 2.5}, 5),
         "mala": ({"step_size": 0.5}, 3),
         "hmc": ({"step_size": 0.4, "num_steps": 5}, 1),
+        "nuts": ({"step_size": 0.4, "max_tree_depth": 6}, 1),
+        "chees": ({"step_size": 0.4, "trajectory_length": 2.0}, 2),
     },
     "mixture": {
         "mh": ({"scale": 2.5}, 5),
         "mala": ({"step_size": 0.5}, 3),
         "hmc": ({"step_size": 0.5, "num_steps": 5}, 1),
+        "nuts": ({"step_size": 0.5, "max_tree_depth": 6}, 1),
+        "chees": ({"step_size": 0.5, "trajectory_length": 2.5}, 2),
     },
 }
 INVARIANCE_WRONG = {
@@ -491,7 +502,7 @@ def invariance_z(sampler, target, reference, steps: int, seed: int) -> Tensor:
 
 
 @pytest.mark.parametrize("case_name", list(INVARIANCE))
-@pytest.mark.parametrize("name", ["mh", "mala", "hmc"])
+@pytest.mark.parametrize("name", ["mh", "mala", "hmc", "nuts", "chees"])
 def test_one_step_invariance(name, case_name):
     """Exact draws pushed through a few transitions stay exact draws: every feature's
     two-sample z within 4 (the chains are independent, so these are plain z-tests). The

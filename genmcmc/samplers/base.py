@@ -51,7 +51,7 @@ class Sampler:
     name: ClassVar[str]
     requires: ClassVar[frozenset[str]]  # {"log_prob"} or {"score"}
     adjusted: ClassVar[bool]  # has a Metropolis accept/reject step
-    grads_per_step: ClassVar[int] = 1  # score evaluations per step and chain
+    grads_per_step: ClassVar[int] = 1  # score evaluations per step and chain, where fixed
 
     def init(self, x0: Tensor, target: object) -> NamedTuple:
         raise NotImplementedError
@@ -89,7 +89,8 @@ class Sampler:
         return cache[key]
 
     def num_grad_evals(self, info: NamedTuple) -> int | Tensor:
-        """Score evaluations of one step per chain: an int, or ``[C]`` where chains differ."""
+        """Score evaluations of one step per chain: an int, or ``[C]`` where they vary
+        (``nuts``, ``chees``, jittered ``hmc``: the leapfrog steps in ``info``)."""
         return self.grads_per_step
 
     def params(self) -> dict[str, Any]:

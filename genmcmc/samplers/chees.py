@@ -15,8 +15,9 @@ climbs the ChEES criterion — the change in the expected squared distance of th
 their mean, ``¼ E[(|x' − E x'|² − |x − E x|²)²]`` — by Adam on an unbiased per-transition
 gradient estimate from all chains (``β₁ = 0, β₂ = 0.95``, learning rate 0.025, steps clipped
 to ±0.35, as TFP's implementation). Distances are measured in the metric (whitened), so the
-criterion is the one of the preconditioned target. The final ``T`` is the average of
-``log T`` since the last metric window (weights ``t^-½``).
+criterion is the one of the preconditioned target. ``T`` starts again from its initial value
+at every new metric, and the final ``T`` is the average of ``log T`` since the last metric
+window (weights ``t^-½``).
 """
 
 from __future__ import annotations
@@ -122,10 +123,6 @@ class ChEES(Sampler):
         check_positive("learning_rate", self.learning_rate)
         check_positive("divergence_threshold", self.divergence_threshold)
 
-    @property
-    def grads_per_step(self) -> int:
-        return self.max_num_steps  # the most; num_grad_evals counts the steps taken
-
     def num_grad_evals(self, info: ChEESInfo) -> Tensor:
         return info.num_integration_steps
 
@@ -187,13 +184,17 @@ class ChEESAdaptation(WindowAdaptation):
         self.adapt_trajectory_length = sampler.adapt_trajectory_length
         self.max_num_steps, self.learning_rate = sampler.max_num_steps, sampler.learning_rate
         length = torch.as_tensor(sampler.trajectory_length, device=x.device, dtype=x.dtype)
-        self.log_length = length.log()
+        self.initial_log_length = length.log()
+        self.previous_position = x
+        self._restart_length()
+
+    def _restart_length(self) -> None:
+        """Start log T, Adam and the average again from the initial T (at every new metric:
+        the optimum T is that of the whitened target, and T adapted to the old metric can be
+        far from it — for a badly scaled target, by the ratio of its scales)."""
+        self.log_length = self.initial_log_length
         self.adam_v = torch.zeros_like(self.log_length)
         self.adam_count = 0
-        self.previous_position = x
-        self._restart_average()
-
-    def _restart_average(self) -> None:
         self.average_count = 0
         self.log_length_avg = torch.zeros_like(self.log_length)
 
@@ -244,7 +245,8 @@ class ChEESAdaptation(WindowAdaptation):
         return sampler.with_adapted(trajectory_length=self.log_length.exp())
 
     def end_window(self, sampler, state):
-        self._restart_average()
+        self._restart_length()
+        sampler = sampler.with_adapted(trajectory_length=self.log_length.exp())
         return super().end_window(sampler, state)
 
     def final(self, sampler: ChEES) -> ChEES:

@@ -83,17 +83,15 @@ class MALA(Sampler):
         drift, scaled_noise = metric.velocity(state.score), metric.scale_noise(noise)
         y = langevin_step(x, drift, self.step_size, scaled_noise)
         lp_y, s_y = log_prob_and_score(target, y)
-        # log q(y | x) − log q(x | y) for q(b | a) = N(b; a + ε Σ s(a), 2ε Σ), constants
-        # dropped: y − x − ε Σ s(x) = √(2ε) Σ^½ ξ, so the forward term is −|ξ|²/2.
-        log_q_forward = -0.5 * sum_event(noise.square())
-        eps = per_chain(self.step_size, x)
-        reverse = x - y - eps * metric.velocity(s_y)
-        log_q_reverse = -metric.inverse_quadratic(reverse) / (4.0 * per_chain(self.step_size, lp_y))
-        log_alpha = (lp_y - state.log_prob) + log_q_reverse - log_q_forward
-        # the reverse term is finite exactly where the proposal's score is
-        nonfinite = nonfinite_proposal(lp_y) | (
-            torch.isfinite(lp_y) & ~torch.isfinite(log_q_reverse)
-        )
+        # log q(x | y) − log q(y | x) for q(b | a) = N(b; a + ε Σ s(a), 2ε Σ), Σ = L Lᵀ: the
+        # forward residual is √(2ε) L ξ and the reverse one −L (√(2ε) ξ + ε Lᵀ S) with
+        # S = s(x) + s(y), so the correction is −√(ε/2) ξ·(LᵀS) − (ε/4) |LᵀS|².
+        eps = per_chain(self.step_size, lp_y)  # a float or [C]
+        w = metric.scale_noise_transpose(state.score + s_y)
+        correction = -((eps / 2) ** 0.5) * sum_event(noise * w) - (eps / 4) * sum_event(w * w)
+        log_alpha = (lp_y - state.log_prob) + correction
+        # the correction is finite exactly where the proposal's score is
+        nonfinite = nonfinite_proposal(lp_y) | (torch.isfinite(lp_y) & ~torch.isfinite(correction))
         accept_prob, accepted = metropolis(log_alpha, generator, nonfinite)
         new_state = MALAState(
             select(accepted, y, x),

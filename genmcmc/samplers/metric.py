@@ -127,6 +127,14 @@ class Metric:
             return self._flat(lambda z: z @ self.cholesky.T, noise)
         return self.sqrt * noise
 
+    def scale_noise_transpose(self, v: Tensor) -> Tensor:
+        """``Lᵀ v`` (``√Σ v`` for diag), the transpose of :meth:`scale_noise`."""
+        if self.identity:
+            return v
+        if self.dense:
+            return self._flat(lambda z: z @ self.cholesky, v)
+        return self.sqrt * v
+
     def inverse_quadratic(self, v: Tensor) -> Tensor:
         """``vᵀ Σ⁻¹ v`` per chain: ``[C]`` (``|L⁻¹ v|²`` for dense)."""
         if self.identity:

@@ -12,20 +12,23 @@ points far from the start.
 
 - **U-turn**: the generalised criterion (Betancourt 2017, Sec. A.4.2) with Stan's ρ, the sum
   of the momenta of a (sub)trajectory: it U-turns when ``ρ · Σp⁻ ≤ 0`` or ``ρ · Σp⁺ ≤ 0``,
-  ``p⁻``, ``p⁺`` its end momenta. It is checked for the whole trajectory after every
-  doubling and for every balanced sub-subtree of a new subtree (a subtree that U-turns
-  inside is discarded). Stan's extra checks across adjacent subtrees (Stan ≥ 2.21) are not
-  made; NumPyro and BlackJAX do not make them either.
+  ``p⁻``, ``p⁺`` its end momenta. Whenever two halves are joined — the sub-subtrees of a new
+  subtree, and the subtree with the old trajectory after every doubling — it is checked on
+  the whole and, as Stan ≥ 2.21 does, on each half extended by the other's adjacent leaf;
+  a subtree that U-turns inside is discarded. (NumPyro and BlackJAX check the whole only;
+  without the extra checks a whitened Gaussian whose step makes ~8 leapfrog steps per orbit
+  never U-turns and runs to ``max_tree_depth``.)
 - **Divergence**: a leaf whose energy error ``H − H₀`` exceeds ``divergence_threshold``
   (1000) or is not finite ends the transition; its subtree is discarded.
 
-**Batching.** Every chain builds its own tree inside one ``[C, 3, *event]`` tensor (position,
-momentum, score). All chains take their k-th leapfrog step together: the trees differ only in
-depth and direction, so the position of a leaf inside a subtree — and hence which U-turn
-checks it closes — is the same for every chain, and chains whose tree has finished are masked
-(as BlackJAX's vmapped iterative NUTS). The loop asks the device once per doubling whether
-any chain is still building: at most ``max_tree_depth`` host syncs per transition, none per
-leapfrog step. A batch costs the deepest tree's leapfrog steps.
+**Batching.** Every chain builds its own tree inside one ``[C, 3D + 2]`` tensor (position,
+momentum and score flattened to ``D = prod(event)``, log density, energy), so that keeping or
+moving a point is one ``torch.where``. All chains take their k-th leapfrog step together: the
+trees differ only in depth and direction, so the position of a leaf inside a subtree — and
+hence which U-turn checks it closes — is the same for every chain, and chains whose tree has
+finished are masked (as BlackJAX's vmapped iterative NUTS). The loop asks the device once per
+doubling whether any chain is still building: at most ``max_tree_depth`` host syncs per
+transition, none per leapfrog step. A batch costs the deepest tree's leapfrog steps.
 
 Warm-up is ``hmc``'s: Stan's windows, dual averaging toward ``target_accept`` (0.8) of the
 mean Metropolis acceptance over the trajectory, diagonal or dense metric.
@@ -33,6 +36,7 @@ mean Metropolis acceptance over the trajectory, diagonal or dense metric.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
@@ -42,22 +46,17 @@ from torch import Tensor
 from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import (
     Sampler,
-    all_finite,
     check_count,
     check_positive,
-    nonfinite_proposal,
     randn_like,
-    select,
-    sum_event,
 )
 from genmcmc.samplers.hmc import HMC
-from genmcmc.samplers.integrators import leapfrog
 from genmcmc.samplers.metric import (
     Metric,
     check_metric_shape,
-    metric_of,
     validate_metric_fields,
 )
+from genmcmc.targets.base import log_prob_and_score
 
 __all__ = ["NUTS", "NUTSState", "NUTSInfo"]
 
@@ -109,10 +108,6 @@ class NUTS(Sampler):
         check_count("max_tree_depth", self.max_tree_depth)
         check_positive("divergence_threshold", self.divergence_threshold)
 
-    @property
-    def grads_per_step(self) -> int:
-        return 2**self.max_tree_depth - 1  # the most; num_grad_evals counts the steps taken
-
     def num_grad_evals(self, info: NUTSInfo) -> Tensor:
         return info.num_leapfrog
 
@@ -125,26 +120,25 @@ class NUTS(Sampler):
         self, state: NUTSState, target: object, generator: torch.Generator
     ) -> tuple[NUTSState, NUTSInfo]:
         x = state.position
-        metric = metric_of(self, x)
-        momentum = metric.momentum(randn_like(x, generator))
-        energy0 = -state.log_prob + metric.kinetic_energy(momentum)
-        start = torch.stack((x, momentum, state.score), dim=1)  # [C, 3, *event]
-        tree = _Tree(self, metric, start, state.log_prob, energy0, generator)
+        c, event = x.shape[0], x.shape[1:]
+        metric = self.cached(("flat_metric", x.device, x.dtype), lambda: _flat_metric(self, x))
+        momentum = metric.momentum(randn_like(x, generator).reshape(c, -1))
+        energy0 = metric.kinetic_energy(momentum) - state.log_prob
+        start = _point(x.reshape(c, -1), momentum, state.score.reshape(c, -1), state.log_prob,
+                       energy0)  # fmt: skip
+        tree = _Tree(self, metric, event, start, generator)
         for depth in range(self.max_tree_depth):
             if not bool(tree.building.any()):  # the one host sync per doubling
                 break
             tree.double(target, depth)
-        draw = tree.draw
-        new_state = NUTSState(draw[:, 0], tree.draw_log_prob, draw[:, 2])
+        draw, d = tree.draw, tree.size
+        position, score = draw[:, :d].reshape(x.shape), draw[:, 2 * d : 3 * d].reshape(x.shape)
+        new_state = NUTSState(position, draw[:, -2], score)
         accept_prob = tree.sum_accept / tree.num_leapfrog.clamp(min=1)
         info = NUTSInfo(
-            accept_prob,
-            tree.depth,
-            tree.num_leapfrog,
-            tree.divergent,
-            tree.draw_energy,
+            accept_prob, tree.depth, tree.num_leapfrog, tree.divergent, draw[:, -1],
             tree.num_nonfinite,
-        )
+        )  # fmt: skip
         return new_state, info
 
     def heuristic_kernel(self) -> HMC:
@@ -165,6 +159,19 @@ class NUTS(Sampler):
         return WindowAdaptation(self, state, target, generator, num_warmup)
 
 
+def _flat_metric(sampler: NUTS, like: Tensor) -> Metric:
+    """The metric on flattened ``[C, D]`` points (a diagonal reshaped to ``[D]`` / ``[C, D]``)."""
+    m = sampler.inverse_mass_matrix
+    if m is not None and sampler.metric == "diag":
+        m = m.reshape(-1) if m.shape == like.shape[1:] else m.reshape(like.shape[0], -1)
+    return Metric(m, sampler.metric, like)
+
+
+def _point(x: Tensor, p: Tensor, s: Tensor, log_prob: Tensor, energy: Tensor) -> Tensor:
+    """A phase point ``[C, 3D + 2]``: position, momentum, score, log density, energy."""
+    return torch.cat((x, p, s, log_prob[:, None], energy[:, None]), dim=1)
+
+
 def _trailing(n: int, bit: int) -> int:
     """How many of ``n``'s lowest bits equal ``bit`` (0 or 1); ``n = 0`` has infinitely many
     trailing zeros (returned as 64)."""
@@ -176,71 +183,104 @@ def _trailing(n: int, bit: int) -> int:
     return count
 
 
+def _keep_new(log_uniform: Tensor, log_weight_new: Tensor, log_weight_kept: Tensor) -> Tensor:
+    """``[C]`` bool: move to the new point or subtree, with probability
+    ``min(1, W_new / W_kept)`` (W_kept includes W_new for progressive sampling in a subtree)."""
+    return log_uniform < log_weight_new - log_weight_kept
+
+
+def _turned(rho: Tensor, velocity_a: Tensor, velocity_b: Tensor) -> Tensor:
+    """``[...]`` generalised U-turn: ``ρ · Σp⁻ ≤ 0`` or ``ρ · Σp⁺ ≤ 0`` (last dim: D)."""
+    return (torch.linalg.vecdot(rho, velocity_a) <= 0) | (torch.linalg.vecdot(rho, velocity_b) <= 0)
+
+
+def _turned_halves(start_prefix, start_v, middle, rho_end, end_v) -> Tensor:
+    """``[C]`` Stan's three checks on a trajectory made of two halves: the whole, the first half
+    with the second's first leaf, the second half with the first's last leaf. Momentum sums
+    are prefix sums; ``middle`` is the second half's first leaf (prefix sum before it, p, Σp)
+    and the first half's last leaf (p, Σp). The three checks are batched: ``[3, C, D]``."""
+    middle_prefix, middle_p, middle_v, last_p, last_v = middle
+    rho = torch.stack(
+        (rho_end - start_prefix, middle_prefix - start_prefix + middle_p,
+         rho_end - middle_prefix + last_p)
+    )  # fmt: skip
+    first = torch.stack((start_v, start_v, last_v))
+    second = torch.stack((end_v, middle_v, end_v))
+    return _turned(rho, first, second).any(0)
+
+
 class _Tree:
-    """The trajectories of one NUTS transition, all chains at once.
+    """The trajectories of one NUTS transition, all chains at once, on ``[C, 3D + 2]`` phase
+    points: the two ends, the sum of the momenta ``rho``, the log total weight, the current
+    draw and per-chain statistics; ``building`` marks the chains still doubling."""
 
-    ``z`` tensors are phase points ``[C, 3, *event]``: position, momentum, score. The
-    trajectory keeps its two ends, the sum of its momenta ``rho``, its log total weight
-    ``log_weight`` and its current draw; ``building`` marks the chains still doubling.
-    """
-
-    def __init__(self, sampler: NUTS, metric: Metric, start: Tensor, log_prob, energy0, gen):
-        self.sampler, self.metric, self.generator = sampler, metric, gen
-        self.energy0 = energy0
-        c = start.shape[0]
-        self.left = self.right = start
-        self.left_log_prob = self.right_log_prob = log_prob
-        self.rho = start[:, 1]
-        self.log_weight = torch.zeros_like(energy0)  # the start's weight exp(H₀ − H₀) = 1
-        self.draw, self.draw_log_prob, self.draw_energy = start, log_prob, energy0
+    def __init__(self, sampler: NUTS, metric: Metric, event, start: Tensor, generator):
+        self.sampler, self.metric, self.generator, self.event = sampler, metric, generator, event
+        self.size = (start.shape[1] - 2) // 3
+        c, self.energy0 = start.shape[0], start[:, -1]
+        self.left = self.right = self.draw = start
+        self.rho = self.momentum(start)
+        self.log_weight = torch.zeros_like(self.energy0)  # the start's weight exp(H₀ − H₀) = 1
         self.building = torch.ones(c, dtype=torch.bool, device=start.device)
         self.depth = torch.zeros(c, dtype=torch.long, device=start.device)
         self.num_leapfrog = torch.zeros_like(self.depth)
         self.num_nonfinite = torch.zeros_like(self.depth)
-        self.sum_accept = torch.zeros_like(energy0)
+        self.sum_accept = torch.zeros_like(self.energy0)
         self.divergent = torch.zeros_like(self.building)
 
-    def _uniform(self) -> Tensor:
-        e = self.energy0
-        return torch.rand(e.shape, generator=self.generator, device=e.device, dtype=e.dtype)
+    def momentum(self, point: Tensor) -> Tensor:
+        return point[:, self.size : 2 * self.size]
 
-    def _turning(self, rho: Tensor, velocity_a: Tensor, velocity_b: Tensor) -> Tensor:
-        """``[C]`` generalised U-turn: ``ρ · Σp⁻ ≤ 0`` or ``ρ · Σp⁺ ≤ 0``."""
-        return (sum_event(rho * velocity_a) <= 0) | (sum_event(rho * velocity_b) <= 0)
+    def _log_uniform(self) -> Tensor:
+        e = self.energy0
+        return torch.rand(e.shape, generator=self.generator, device=e.device, dtype=e.dtype).log()
+
+    def leaf(self, target: object, edge: Tensor, half_step: Tensor) -> Tensor:
+        """One leapfrog step from ``edge`` (``half_step [C, 1]``: ±ε/2 per chain)."""
+        d, c = self.size, edge.shape[0]
+        x, p, s = edge[:, :d], edge[:, d : 2 * d], edge[:, 2 * d : 3 * d]
+        p_half = torch.addcmul(p, half_step, s)
+        x_new = torch.addcmul(x, 2 * half_step, self.metric.velocity(p_half))
+        log_prob, score = log_prob_and_score(target, x_new.view(c, *self.event))
+        score = score.reshape(c, d)
+        p_new = torch.addcmul(p_half, half_step, score)
+        energy = self.metric.kinetic_energy(p_new) - log_prob
+        return _point(x_new, p_new, score, log_prob, energy)
 
     def double(self, target: object, depth: int) -> None:
         """Build a subtree of ``2**depth`` leaves at a random end; merge it where valid."""
-        forward = self._uniform() < 0.5
         e = self.energy0
+        forward = self._log_uniform() < math.log(0.5)
         eps = torch.as_tensor(self.sampler.step_size, device=e.device, dtype=e.dtype)
-        step = torch.where(forward, eps, -eps)  # [C]: each chain's direction in time
-        edge = start_edge = select(forward, self.right, self.left)
-        alive = self.building.clone()  # chains whose subtree is still valid
-        sub = _Subtree(self.energy0)
+        half_step = (0.5 * torch.where(forward, eps, -eps))[:, None]  # each chain's direction
+        edge = start_edge = torch.where(forward[:, None], self.right, self.left)
+        alive = self.building  # chains whose subtree is still valid
+        sub_rho, sub_log_weight, sub_draw = 0.0, torch.full_like(e, -torch.inf), edge
         # Per level k (sub-subtrees of 2**k leaves): at the sub-subtree's first leaf s, the
         # momentum sum before s, p_s, Σp_s, and p, Σp of the leaf before s.
         checkpoints: list[tuple[Tensor, ...] | None] = [None] * depth
-        previous = (start_edge[:, 1], self.metric.velocity(start_edge[:, 1]))
+        previous = (self.momentum(edge), self.metric.velocity(self.momentum(edge)))
         first = previous
         for n in range(2**depth):
-            x, p, s = edge.unbind(1)
-            end = leapfrog(target, x, p, s, step, self.metric, 1)
-            leaf = torch.stack((end.position, end.momentum, end.score), dim=1)
-            edge = select(alive, leaf, edge)
-            energy = -end.log_prob + self.metric.kinetic_energy(end.momentum)
-            error = torch.nan_to_num(energy - self.energy0, nan=torch.inf)
-            bad = nonfinite_proposal(end.log_prob, end.score) | ~all_finite(end.position)
-            diverged = alive & (bad | ~(error <= self.sampler.divergence_threshold))
+            leaf = self.leaf(target, edge, half_step)
+            edge = torch.where(alive[:, None], leaf, edge)
+            energy = leaf[:, -1]
+            # NaN or log p = +inf (energy −inf) is a non-finite leaf: weight 0, divergent
+            log_weight = torch.nan_to_num(self.energy0 - energy, nan=-torch.inf, posinf=-torch.inf)
             self.num_leapfrog += alive
-            self.num_nonfinite += alive & bad
-            accept = torch.where(bad, 0.0, torch.exp((-error).clamp(max=0.0)))
-            self.sum_accept += torch.where(alive, accept, 0.0)
+            self.num_nonfinite += alive & ~(energy > -torch.inf)  # NaN, or log p = +inf
+            self.sum_accept += alive * log_weight.clamp(max=0.0).exp()
+            diverged = alive & (log_weight < -self.sampler.divergence_threshold)
             self.divergent |= diverged
             alive = alive & ~diverged
-            sub.add(leaf, end.log_prob, energy, -error, alive, self._uniform())
-            momentum, velocity = end.momentum, self.metric.velocity(end.momentum)
-            prefix = sub.rho
-            sub.rho = select(alive, sub.rho + momentum, sub.rho)
+            total = torch.logaddexp(sub_log_weight, log_weight)
+            take = alive & _keep_new(self._log_uniform(), log_weight, total)
+            sub_draw = torch.where(take[:, None], leaf, sub_draw)
+            sub_log_weight = torch.where(alive, total, sub_log_weight)
+            momentum = self.momentum(leaf)
+            velocity = self.metric.velocity(momentum)
+            prefix = sub_rho
+            sub_rho = torch.where(alive[:, None], sub_rho + momentum, sub_rho)
             if n == 0:
                 first = (momentum, velocity)
             for k in range(1, min(_trailing(n, 0), depth) + 1):  # sub-subtrees starting here
@@ -251,69 +291,28 @@ class _Tree:
                     middle = (prefix, momentum, velocity, *checkpoints[0][1:3])
                 else:  # the right half's first leaf m and the leaf m - 1 before it
                     middle = checkpoints[k - 2]
-                turned = self._turning_halves(
-                    start_prefix, start_velocity, middle, sub.rho, velocity
-                )
+                turned = _turned_halves(start_prefix, start_velocity, middle, sub_rho, velocity)
                 alive = alive & ~turned
             previous = (momentum, velocity)
-        self._merge(sub, edge, start_edge, forward, alive, first)
+        self._merge(sub_rho, sub_log_weight, sub_draw, edge, start_edge, forward, alive, first)
 
-    def _turning_halves(self, start_prefix, start_velocity, middle, rho_end, end_velocity):
-        """Stan's three checks on a subtree made of two halves: the whole, the first half with
-        the second's first leaf, the second half with the first's last leaf. Momentum sums
-        are prefix sums within the subtree; ``middle`` is the second half's first leaf
-        (prefix before it, p, Σp) and the first half's last leaf (p, Σp)."""
-        middle_prefix, middle_p, middle_v, last_p, last_v = middle
-        whole = self._turning(rho_end - start_prefix, start_velocity, end_velocity)
-        first_half = middle_prefix - start_prefix + middle_p
-        second_half = rho_end - middle_prefix + last_p
-        return (
-            whole
-            | self._turning(first_half, start_velocity, middle_v)
-            | self._turning(second_half, last_v, end_velocity)
-        )
-
-    def _merge(self, sub, edge, start_edge, forward, valid, first) -> None:
+    def _merge(self, sub_rho, sub_log_weight, sub_draw, edge, start_edge, forward, valid, first):
         """Biased progressive sampling of the valid subtrees, new ends, and Stan's U-turn
         checks on the old trajectory (far end to ``start_edge``) joined with the subtree
         (``first`` leaf to ``edge``)."""
-        take = valid & (torch.log(self._uniform()) < sub.log_weight - self.log_weight)
-        self.draw = select(take, sub.draw, self.draw)
-        self.draw_log_prob = torch.where(take, sub.draw_log_prob, self.draw_log_prob)
-        self.draw_energy = torch.where(take, sub.draw_energy, self.draw_energy)
+        take = valid & _keep_new(self._log_uniform(), sub_log_weight, self.log_weight)
+        self.draw = torch.where(take[:, None], sub_draw, self.draw)
         self.log_weight = torch.where(
-            valid, torch.logaddexp(self.log_weight, sub.log_weight), self.log_weight
+            valid, torch.logaddexp(self.log_weight, sub_log_weight), self.log_weight
         )
-        far = select(forward, self.left, self.right)
-        self.right = select(valid & forward, edge, self.right)
-        self.left = select(valid & ~forward, edge, self.left)
+        far = torch.where(forward[:, None], self.left, self.right)
+        self.right = torch.where((valid & forward)[:, None], edge, self.right)
+        self.left = torch.where((valid & ~forward)[:, None], edge, self.left)
         old_rho = self.rho
-        self.rho = select(valid, self.rho + sub.rho, self.rho)
+        self.rho = torch.where(valid[:, None], self.rho + sub_rho, self.rho)
         self.depth += valid
         velocity = self.metric.velocity
-        edge_p = start_edge[:, 1]
+        edge_p = self.momentum(start_edge)
         middle = (old_rho, *first, edge_p, velocity(edge_p))
-        turned = self._turning_halves(
-            0.0, velocity(far[:, 1]), middle, self.rho, velocity(edge[:, 1])
-        )
-        self.building = valid & ~turned
-
-
-class _Subtree:
-    """A subtree being built leaf by leaf: its momentum sum, log weight and its draw, drawn
-    in proportion to the leaves' weights by progressive sampling (the same law as Stan's
-    recursive uniform merging)."""
-
-    def __init__(self, like: Tensor):
-        self.rho: Tensor | float = 0.0
-        self.log_weight = torch.full_like(like, -torch.inf)
-        self.draw: Tensor | None = None
-        self.draw_log_prob = self.draw_energy = like
-
-    def add(self, leaf, log_prob, energy, log_weight, alive, uniform) -> None:
-        total = torch.logaddexp(self.log_weight, log_weight)
-        take = alive & (torch.log(uniform) < log_weight - total)
-        self.draw = leaf if self.draw is None else select(take, leaf, self.draw)
-        self.draw_log_prob = torch.where(take, log_prob, self.draw_log_prob)
-        self.draw_energy = torch.where(take, energy, self.draw_energy)
-        self.log_weight = torch.where(alive, total, self.log_weight)
+        far_v, end_v = velocity(self.momentum(far)), velocity(self.momentum(edge))
+        self.building = valid & ~_turned_halves(0.0, far_v, middle, self.rho, end_v)
