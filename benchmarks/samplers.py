@@ -379,8 +379,9 @@ PEER_RUNS = {  # label: (peers.RUNNERS key, kwargs)
 }
 
 
-def run_genmcmc(name: str, params: dict, target, chains: int, warmup: int, draws: int,
-                repeats: int) -> dict:  # fmt: skip
+def run_genmcmc(
+    name: str, params: dict, target, chains: int, warmup: int, draws: int, repeats: int
+) -> dict:
     """genmcmc on a ``benchmarks.peers.Target`` (its torch log density, score by autograd,
     float32, the peers' starting points): the median wall time of ``repeats`` identical
     seeded ``sample()`` calls (warm-up, its step-size heuristic and sampling included)."""
@@ -391,8 +392,9 @@ def run_genmcmc(name: str, params: dict, target, chains: int, warmup: int, draws
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        run = sample(density, build(name, **params), x0, draws, num_warmup=warmup, seed=0,
-                     progress=False)  # fmt: skip
+        run = sample(
+            density, build(name, **params), x0, draws, num_warmup=warmup, seed=0, progress=False
+        )
         times.append(time.perf_counter() - start)
     steps = run.info.get("num_leapfrog", run.info.get("num_integration_steps"))
     return {
@@ -419,8 +421,9 @@ def peer_section(cfg) -> list[str]:
         for label, (name, params) in GENMCMC_RUNS.items():
             print(time.strftime("%X"), target.name, label, file=sys.stderr)
             with Section() as timed:
-                results[label] = run_genmcmc(name, params, target, chains, warmup, draws,
-                                             cfg.repeats)  # fmt: skip
+                results[label] = run_genmcmc(
+                    name, params, target, chains, warmup, draws, cfg.repeats
+                )
             results[label]["load"] = load_cell(timed.record())
         for label, (key, kwargs) in PEER_RUNS.items():
             print(time.strftime("%X"), target.name, label, file=sys.stderr)
@@ -429,8 +432,9 @@ def peer_section(cfg) -> list[str]:
             if pyro:
                 peers.REPEATS = PYRO_REPEATS
             with Section() as timed:
-                out = peers.RUNNERS[key](target, **size, num_warmup=warmup, num_samples=draws,
-                                         **kwargs)  # fmt: skip
+                out = peers.RUNNERS[key](
+                    target, **size, num_warmup=warmup, num_samples=draws, **kwargs
+                )
             peers.REPEATS = cfg.repeats
             out["load"] = load_cell(timed.record())
             results[label] = out
@@ -443,17 +447,31 @@ def peer_section(cfg) -> list[str]:
         pyro = results["pyro nuts"]
         for label, out in results.items():
             rows.append(
-                [target.name, label, out["draws"].shape[1], f"{out['wall_s']:.2f}",
-                 f"{out['ess']:.0f}", f"{out['ess_s']:.1f}", f"{out['ess_grad']:.2e}",
-                 f"{out['accept']:.3f}", out["divergences"], f"{out['step_size']:.3g}",
-                 out["load"]]
-            )  # fmt: skip
+                [
+                    target.name,
+                    label,
+                    out["draws"].shape[1],
+                    f"{out['wall_s']:.2f}",
+                    f"{out['ess']:.0f}",
+                    f"{out['ess_s']:.1f}",
+                    f"{out['ess_grad']:.2e}",
+                    f"{out['accept']:.3f}",
+                    out["divergences"],
+                    f"{out['step_size']:.3g}",
+                    out["load"],
+                ]
+            )
         for label in GENMCMC_RUNS:
             out = results[label]
             ratios.append(
-                [target.name, label, f"{out['ess_s'] / best_s:.2f}x",
-                 f"{out['ess_grad'] / best_grad:.2f}x", f"{out['ess_s'] / pyro['ess_s']:.1f}x"]
-            )  # fmt: skip
+                [
+                    target.name,
+                    label,
+                    f"{out['ess_s'] / best_s:.2f}x",
+                    f"{out['ess_grad'] / best_grad:.2f}x",
+                    f"{out['ess_s'] / pyro['ess_s']:.1f}x",
+                ]
+            )
     mala = mala_vs_blackjax(cfg)
     versions = ", ".join(f"{k} {v}" for k, v in peers.versions().items())
     text = (
@@ -475,8 +493,9 @@ def peer_section(cfg) -> list[str]:
     )
     header = "target|sampler|chains|seconds|min ESS|min ESS/s|min ESS/grad|accept|divergent|"
     header += "step size|load start → end|other cores"
-    out = section("## 5. NUTS, ChEES and HMC against NumPyro, BlackJAX and Pyro", text, header,
-                  rows)  # fmt: skip
+    out = section(
+        "## 5. NUTS, ChEES and HMC against NumPyro, BlackJAX and Pyro", text, header, rows
+    )
     out += section(
         "### Ratios",
         "genmcmc's min ESS/s and min ESS/grad over the best JAX peer's (NumPyro or BlackJAX, "
@@ -501,8 +520,14 @@ def mala_vs_blackjax(cfg) -> list[str]:
     for repeat in range(cfg.repeats):
         ours = sample(target, mala, x, n, progress=False, seed=repeat, store=False)
         theirs = peers.blackjax_mala_throughput(c, d, step_size, n, seed=repeat)
-        rows.append([repeat + 1, rate(c * n / ours.wall_time), rate(theirs["chain_steps_per_s"]),
-                     f"{c * n / ours.wall_time / theirs['chain_steps_per_s']:.2f}x"])  # fmt: skip
+        rows.append(
+            [
+                repeat + 1,
+                rate(c * n / ours.wall_time),
+                rate(theirs["chain_steps_per_s"]),
+                f"{c * n / ours.wall_time / theirs['chain_steps_per_s']:.2f}x",
+            ]
+        )
     ratios = sorted(float(r[3][:-1]) for r in rows)
     text = (
         f"C = {c}, d = {d}, float32, N(0, I) by its log density (autograd / jax.grad), step size "

@@ -24,6 +24,7 @@ from genmcmc.data import (
     ToyDataModule,
     load_digits,
 )
+from genmcmc.data.base import levels_to_values
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs" / "data"
@@ -387,3 +388,14 @@ def test_data_config_instantiates(path):
 def test_docs_example_runs():
     (block,) = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "data.md").read_text(), re.S)
     exec(compile(block, "docs/data.md example", "exec"), {})
+
+
+def test_dequantized_values_stay_below_one():
+    """(K−1+u)/K rounds to 1 in float32 when u is within 2⁻²⁰ of 1 (u ~ U[0, 1) can be
+    1 − 2⁻²⁴): the values are kept in [0, 1) as documented, the others are unchanged."""
+    k = torch.full((4,), 16)
+    u = torch.tensor([0.0, 0.5, 1 - 2**-24, 1 - 2**-21])
+    assert float(((k + u) / 17).max()) == 1.0  # what the plain formula gives
+    y = levels_to_values(k, 17, (0.0, 1.0), u)
+    assert float(y.max()) < 1.0
+    torch.testing.assert_close(y[:2], (k[:2] + u[:2]) / 17, rtol=0, atol=0)

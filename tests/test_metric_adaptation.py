@@ -99,17 +99,24 @@ def test_dense_metric_is_the_regularised_window_covariance():
         return float(torch.linalg.norm(m - target.cov) / torch.linalg.norm(target.cov))
 
     chains = genmcmc.sample(
-        target, build("hmc", metric="dense"), x0, 10, num_warmup=1000, seed=6,
-        progress=False, callback=collect,
-    )  # fmt: skip
+        target,
+        build("hmc", metric="dense"),
+        x0,
+        10,
+        num_warmup=1000,
+        seed=6,
+        progress=False,
+        callback=collect,
+    )
     inverse = chains.params["inverse_mass_matrix"]
     pooled = torch.cat(window)
     centred = pooled - pooled.mean(0)
     expected = regularized_covariance(centred.T @ centred / (len(pooled) - 1), len(pooled), True)
     torch.testing.assert_close(inverse, expected, rtol=1e-9, atol=1e-12)
     assert error(inverse) < 0.15, error(inverse)
-    diagonal = genmcmc.sample(target, build("hmc"), x0, 10, num_warmup=1000, seed=6,
-                              progress=False).params["inverse_mass_matrix"]  # fmt: skip
+    diagonal = genmcmc.sample(
+        target, build("hmc"), x0, 10, num_warmup=1000, seed=6, progress=False
+    ).params["inverse_mass_matrix"]
     assert error(diagonal) > 0.3, error(diagonal)
 
 
@@ -118,15 +125,20 @@ def min_ess_per_grad(target, name: str, metric: str, seed: int) -> float:
     64 chains started from N(0, I), 300 warm-up steps, 200 draws."""
     x0 = torch.randn(64, target.event_shape[0], generator=generator(seed), dtype=F64)
     chains = genmcmc.sample(
-        target, build(name, metric=metric), x0, 200, num_warmup=300, seed=seed + 1,
+        target,
+        build(name, metric=metric),
+        x0,
+        200,
+        num_warmup=300,
+        seed=seed + 1,
         progress=False,
-    )  # fmt: skip
+    )
     ess = float(diagnostics.ess_bulk(chains.samples).min())
     steps = chains.info["num_leapfrog" if name == "nuts" else "num_integration_steps"]
     return ess / float(steps.sum())
 
 
-@pytest.mark.parametrize("name", ["nuts", "chees"])
+@pytest.mark.parametrize("name", [pytest.param("nuts", marks=pytest.mark.slow), "chees"])
 def test_dense_metric_makes_a_rotated_gaussian_as_easy_as_an_isotropic_one(name):
     """min ESS per gradient of the draws on a rotated 10-d Gaussian of condition 100 with
     metric="dense" is within 2x of the same sampler on N(0, I). Negative control: the diagonal
@@ -141,7 +153,9 @@ def test_dense_metric_makes_a_rotated_gaussian_as_easy_as_an_isotropic_one(name)
     assert diagonal < 0.5 * reference, (diagonal, reference)
 
 
-@pytest.mark.parametrize("name", ["hmc", "nuts", "chees", "mala"])
+@pytest.mark.parametrize(
+    "name", ["hmc", pytest.param("nuts", marks=pytest.mark.slow), "chees", "mala"]
+)
 def test_dense_metric_moments(name):
     """Means and variances of the rotated Gaussian within 4 MCSE after dense-metric warm-up
     from N(0, I); the same draws fail against the variances scaled by 1.2."""
@@ -149,9 +163,15 @@ def test_dense_metric_moments(name):
     x0 = torch.randn(200, 4, generator=generator(8), dtype=F64)
     thin = 2 if name == "mala" else 1
     draws = genmcmc.sample(
-        target, build(name, metric="dense"), x0, 200, num_warmup=400, thin=thin, seed=9,
+        target,
+        build(name, metric="dense"),
+        x0,
+        200,
+        num_warmup=400,
+        thin=thin,
+        seed=9,
         progress=False,
-    ).samples  # fmt: skip
+    ).samples
     squared = draws.square()  # exact mean 0
     z_mean = draws.mean((0, 1)) / diagnostics.mcse_mean(draws)
     se = diagnostics.mcse_mean(squared)
@@ -173,7 +193,10 @@ def tempered(x: Tensor) -> Tensor:
     return -0.5 * x.square().sum(1) / TEMPERATURES.to(x)
 
 
-@pytest.mark.parametrize(("name", "goal"), [("hmc", 0.8), ("nuts", 0.8), ("mala", 0.574)])
+@pytest.mark.parametrize(
+    ("name", "goal"),
+    [("hmc", 0.8), pytest.param("nuts", 0.8, marks=pytest.mark.slow), ("mala", 0.574)],
+)
 def test_per_chain_step_size_reaches_the_goal_in_every_chain(name, goal):
     """``per_chain_step_size=True``: one dual-averaging state per chain, a [C] step size. Over
     temperatures 0.01 … 100 every group of 25 chains ends within 0.08 of the acceptance goal
@@ -184,8 +207,9 @@ def test_per_chain_step_size_reaches_the_goal_in_every_chain(name, goal):
 
     def group_accept(per_chain: bool) -> tuple[Tensor, Tensor]:
         sampler = build(name, per_chain_step_size=per_chain, **params)
-        chains = genmcmc.sample(from_log_prob(tempered), sampler, x0, 100, num_warmup=400,
-                                seed=11, progress=False)  # fmt: skip
+        chains = genmcmc.sample(
+            from_log_prob(tempered), sampler, x0, 100, num_warmup=400, seed=11, progress=False
+        )
         accept = chains.info["accept_prob"].mean(0).reshape(8, 25).mean(1)
         return accept, torch.as_tensor(chains.sampler.step_size)
 
@@ -205,8 +229,15 @@ def test_per_chain_step_size_reaches_the_goal_in_every_chain(name, goal):
 def test_per_chain_mh_scale():
     """MH's per-chain scale also reaches 0.234 in every temperature group (within 0.05)."""
     x0 = torch.randn(200, 5, generator=generator(12), dtype=F64)
-    chains = genmcmc.sample(from_log_prob(tempered), build("mh", per_chain_step_size=True), x0,
-                            200, num_warmup=1000, seed=13, progress=False)  # fmt: skip
+    chains = genmcmc.sample(
+        from_log_prob(tempered),
+        build("mh", per_chain_step_size=True),
+        x0,
+        200,
+        num_warmup=1000,
+        seed=13,
+        progress=False,
+    )
     accept = chains.info["accept_prob"].mean(0).reshape(8, 25).mean(1)
     assert chains.sampler.scale.shape == (200,)
     assert bool(((accept - 0.234).abs() < 0.05).all()), accept.tolist()
@@ -232,8 +263,9 @@ def test_chees_trajectory_length_follows_the_scale(scale):
     assert isinstance(length, float) and 1.1 * scale <= length <= 2.4 * scale, length
     steps = chains.info["num_integration_steps"]
     assert bool((steps == steps[:, :1]).all())  # one jitter, one step count for all chains
-    frozen = build("chees", adapt_mass_matrix=False, adapt_trajectory_length=False,
-                   trajectory_length=0.3)  # fmt: skip
+    frozen = build(
+        "chees", adapt_mass_matrix=False, adapt_trajectory_length=False, trajectory_length=0.3
+    )
     kept = genmcmc.sample(target, frozen, x0, 5, num_warmup=200, seed=15, progress=False)
     assert kept.sampler.trajectory_length == 0.3
 
@@ -242,10 +274,17 @@ def test_chees_jitter_is_halton_and_sets_the_steps():
     """Transition n integrates ceil(h_n T / ε) steps, h_n the Halton sequence, the same for
     every chain; after warm-up (frozen floats) no host sync is needed to know it."""
     target = Gaussian(torch.zeros(3, dtype=F64), torch.ones(3, dtype=F64))
-    sampler = build("chees", step_size=0.1, trajectory_length=1.0, adapt_step_size=False,
-                    adapt_mass_matrix=False, adapt_trajectory_length=False)  # fmt: skip
-    chains = genmcmc.sample(target, sampler, target.sample(4, generator(16)), 6, seed=17,
-                            progress=False)  # fmt: skip
+    sampler = build(
+        "chees",
+        step_size=0.1,
+        trajectory_length=1.0,
+        adapt_step_size=False,
+        adapt_mass_matrix=False,
+        adapt_trajectory_length=False,
+    )
+    chains = genmcmc.sample(
+        target, sampler, target.sample(4, generator(16)), 6, seed=17, progress=False
+    )
     jitter = chains.info["jitter"][:, 0].tolist()
     assert jitter == [halton(i) for i in range(1, 7)]
     expected = [math.ceil(h * 1.0 / 0.1) for h in jitter]
@@ -333,7 +372,8 @@ def test_warmup_that_never_accepts_keeps_a_valid_step(name):
     field = "scale" if name == "mh" else "step_size"
     sampler = build(name, **{field: 0.5}, **({} if name == "mh" else {"adapt_mass_matrix": False}))
     warmup = 3000 if name == "mh" else 800  # MH's goal 0.234 lowers the step more slowly
-    chains = genmcmc.sample(from_log_prob(point_mass), sampler, x0, 5, num_warmup=warmup,
-                            seed=23, progress=False)  # fmt: skip
+    chains = genmcmc.sample(
+        from_log_prob(point_mass), sampler, x0, 5, num_warmup=warmup, seed=23, progress=False
+    )
     step = getattr(chains.sampler, field)
     assert isinstance(step, float) and math.isfinite(step) and step > 0, step

@@ -11,7 +11,8 @@ Gaussians, the mixture and the banana, with wrong-target controls and one-step i
   E-BFMI) and at most one host sync per doubling.
 
 Chains start away from the target (``x0 ~ N(0, I)`` for targets that are not N(0, I)), and
-tolerances are Monte Carlo standard errors (4 MCSE, as the shared suite).
+tolerances are Monte Carlo standard errors (4 MCSE, as the shared suite). The first three
+take 10–20 s each: slow tier (``make test-all``).
 """
 
 from __future__ import annotations
@@ -133,6 +134,7 @@ def last_leaf_nuts():
         nuts._keep_new = keep_new
 
 
+@pytest.mark.slow
 def test_eight_schools_non_centred_moments():
     """Means and variances of mu, log tau and eta_1 within 4 MCSE of the quadrature values,
     with (almost) no divergence. Negative control: the last-leaf NUTS, continuing the same
@@ -172,6 +174,7 @@ def depth_slope(sampler=None) -> tuple[float, Tensor]:
     return float(slope), depths
 
 
+@pytest.mark.slow
 def test_tree_depth_grows_as_log2_of_the_condition_number():
     """The trajectory must reach across the largest scale with steps set by the smallest, so
     its length grows as a power of the condition number and its depth as a log2: linear in
@@ -209,6 +212,7 @@ def funnel_run(centred: bool):
     return genmcmc.sample(target, sampler, x0, 100, num_warmup=150, seed=7, progress=False)
 
 
+@pytest.mark.slow
 def test_divergences_are_reported_in_the_funnels_neck():
     """The centred funnel diverges where the log scale v is small; the summary counts it. The
     same sampler on the non-centred funnel (a standard normal) has no divergence."""
@@ -227,10 +231,12 @@ def test_divergences_are_reported_in_the_funnels_neck():
 
 def test_info_counts_and_summary():
     target = Gaussian(torch.zeros(3, dtype=F64), torch.tensor([1.0, 4.0, 9.0], dtype=F64))
-    sampler = build("nuts", step_size=0.4, max_tree_depth=3, adapt_step_size=False,
-                    adapt_mass_matrix=False)  # fmt: skip
-    chains = genmcmc.sample(target, sampler, target.sample(32, generator(8)), 50, seed=9,
-                            progress=False)  # fmt: skip
+    sampler = build(
+        "nuts", step_size=0.4, max_tree_depth=3, adapt_step_size=False, adapt_mass_matrix=False
+    )
+    chains = genmcmc.sample(
+        target, sampler, target.sample(32, generator(8)), 50, seed=9, progress=False
+    )
     depth, steps = chains.info["tree_depth"], chains.info["num_leapfrog"]
     # a kept tree of depth j has 2^j - 1 steps; a discarded last subtree adds up to 2^j more
     assert bool(((steps >= 2**depth - 1) & (steps <= 2 ** (depth + 1) - 1)).all())

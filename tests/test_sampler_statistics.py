@@ -351,13 +351,24 @@ def assert_all_fail(z: dict[str, Tensor], label: str, families=None) -> None:
 
 
 SAMPLER_NAMES = ["mh", "mala", "hmc", "nuts", "chees", "ula"]
+# NUTS and ChEES beyond gauss2 run in the slow tier (their trees and trajectories cost several
+# times HMC's steps); on gauss2, with its wrong-target controls and invariance, in the fast one.
+SLOW = {(name, case) for name in ("nuts", "chees") for case in ("gauss10", "banana", "mixture")}
+
+
+def combinations(names: list[str], cases) -> list:
+    """``(name, case_name)`` parameters, the SLOW ones marked slow."""
+    return [
+        pytest.param(name, case, marks=[pytest.mark.slow] if (name, case) in SLOW else [])
+        for name in names
+        for case in cases
+    ]
 
 
 # --- moments per sampler and target --------------------------------------------------------
 
 
-@pytest.mark.parametrize("case_name", list(CASES))
-@pytest.mark.parametrize("name", SAMPLER_NAMES)
+@pytest.mark.parametrize(("name", "case_name"), combinations(SAMPLER_NAMES, CASES))
 def test_moments(name, case_name):
     """Means, variances (and mixture weights) within 4 MCSE of the truth (ULA: of its
     bias-corrected truth). Negative controls: the same estimates against the moments of the
@@ -394,8 +405,7 @@ def _wrong_target_case(name, case_name):
     assert_all_fail(z, f"{name} targeting the wrong {case_name}", families)
 
 
-@pytest.mark.parametrize("case_name", ["gauss2", "mixture"])
-@pytest.mark.parametrize("name", SAMPLER_NAMES)
+@pytest.mark.parametrize(("name", "case_name"), combinations(SAMPLER_NAMES, ["gauss2", "mixture"]))
 def test_moments_wrong_target_fails(name, case_name):
     """Negative control: the sampler run on a wrong target (mean + 0.2 sd, covariance x1.2;
     mixture weights 0.4/0.6), started from the TRUE target's exact draws, fails the moment

@@ -67,11 +67,16 @@ def levels_to_values(
 ) -> Tensor:
     """Integer levels ``[B, *shape]`` → float32 model values ``[B, *shape]``.
 
-    ``noise=None``: y = k/(K-1); else y = (k+u)/K with ``noise = u`` in [0, 1), same shape.
-    Then x = low + (high-low)·y.
+    ``noise=None``: y = k/(K-1); else y = (k+u)/K with ``noise = u`` in [0, 1), same shape,
+    kept below 1 (in float32, (K−1+u)/K rounds to 1 for u within 2⁻²⁰ of 1). Then
+    x = low + (high-low)·y.
     """
     k = levels.to(torch.float32)
-    y = k / (num_levels - 1) if noise is None else (k + noise) / num_levels
+    if noise is None:
+        y = k / (num_levels - 1)
+    else:
+        below_one = torch.nextafter(torch.ones((), dtype=k.dtype), torch.zeros((), dtype=k.dtype))
+        y = torch.minimum((k + noise) / num_levels, below_one)
     low, high = data_range
     return low + (high - low) * y
 

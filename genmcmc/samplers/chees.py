@@ -36,7 +36,7 @@ from genmcmc.samplers.base import (
     check_positive,
     sum_event,
 )
-from genmcmc.samplers.hmc import HMC, HMCState, hmc_transition
+from genmcmc.samplers.hmc import HMC, HMCState, hmc_transition, one_step_hmc
 from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
 
 __all__ = ["ChEES", "ChEESState", "ChEESInfo", "ChEESAdaptation", "halton"]
@@ -156,16 +156,7 @@ class ChEES(Sampler):
         return ChEESState(*new, state.iteration + 1), info
 
     def heuristic_kernel(self) -> HMC:
-        """One leapfrog step with this metric, for the step-size heuristic."""
-        return HMC(
-            step_size=self.step_size,
-            num_steps=1,
-            inverse_mass_matrix=self.inverse_mass_matrix,
-            metric=self.metric,
-            adapt_step_size=False,
-            adapt_mass_matrix=False,
-            divergence_threshold=self.divergence_threshold,
-        )
+        return one_step_hmc(self)
 
     def adaptation(self, num_warmup, state, target, generator):
         adapts = self.adapt_step_size or self.adapt_mass_matrix or self.adapt_trajectory_length

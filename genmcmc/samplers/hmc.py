@@ -34,7 +34,7 @@ from genmcmc.samplers.base import (
 from genmcmc.samplers.integrators import Trajectory, leapfrog
 from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
 
-__all__ = ["HMC", "HMCState", "HMCInfo", "hmc_transition"]
+__all__ = ["HMC", "HMCState", "HMCInfo", "hmc_transition", "one_step_hmc"]
 
 
 class HMCState(NamedTuple):
@@ -116,13 +116,26 @@ class HMC(Sampler):
         return hmc_transition(self, state, target, generator, self.num_steps, steps)[:2]
 
     def heuristic_kernel(self) -> HMC:
-        """One leapfrog step, for the step-size heuristic."""
-        return self.with_adapted(num_steps=1, jitter_num_steps=False)
+        return one_step_hmc(self)
 
     def adaptation(self, num_warmup, state, target, generator):
         if num_warmup < 1 or not (self.adapt_step_size or self.adapt_mass_matrix):
             return None
         return WindowAdaptation(self, state, target, generator, num_warmup)
+
+
+def one_step_hmc(sampler) -> HMC:
+    """HMC of one leapfrog step with ``sampler``'s step size and metric: the kernel whose
+    acceptance Stan's step-size heuristic probes for ``hmc``, ``nuts`` and ``chees``."""
+    return HMC(
+        step_size=sampler.step_size,
+        num_steps=1,
+        inverse_mass_matrix=sampler.inverse_mass_matrix,
+        metric=sampler.metric,
+        adapt_step_size=False,
+        adapt_mass_matrix=False,
+        divergence_threshold=sampler.divergence_threshold,
+    )
 
 
 def hmc_transition(

@@ -50,7 +50,7 @@ from genmcmc.samplers.base import (
     check_positive,
     randn_like,
 )
-from genmcmc.samplers.hmc import HMC
+from genmcmc.samplers.hmc import HMC, one_step_hmc
 from genmcmc.samplers.metric import (
     Metric,
     check_metric_shape,
@@ -124,8 +124,9 @@ class NUTS(Sampler):
         metric = self.cached(("flat_metric", x.device, x.dtype), lambda: _flat_metric(self, x))
         momentum = metric.momentum(randn_like(x, generator).reshape(c, -1))
         energy0 = metric.kinetic_energy(momentum) - state.log_prob
-        start = _point(x.reshape(c, -1), momentum, state.score.reshape(c, -1), state.log_prob,
-                       energy0)  # fmt: skip
+        start = _point(
+            x.reshape(c, -1), momentum, state.score.reshape(c, -1), state.log_prob, energy0
+        )
         tree = _Tree(self, metric, event, start, generator)
         for depth in range(self.max_tree_depth):
             if not bool(tree.building.any()):  # the one host sync per doubling
@@ -136,22 +137,17 @@ class NUTS(Sampler):
         new_state = NUTSState(position, draw[:, -2], score)
         accept_prob = tree.sum_accept / tree.num_leapfrog.clamp(min=1)
         info = NUTSInfo(
-            accept_prob, tree.depth, tree.num_leapfrog, tree.divergent, draw[:, -1],
+            accept_prob,
+            tree.depth,
+            tree.num_leapfrog,
+            tree.divergent,
+            draw[:, -1],
             tree.num_nonfinite,
-        )  # fmt: skip
+        )
         return new_state, info
 
     def heuristic_kernel(self) -> HMC:
-        """One leapfrog step with this metric, for the step-size heuristic (as Stan)."""
-        return HMC(
-            step_size=self.step_size,
-            num_steps=1,
-            inverse_mass_matrix=self.inverse_mass_matrix,
-            metric=self.metric,
-            adapt_step_size=False,
-            adapt_mass_matrix=False,
-            divergence_threshold=self.divergence_threshold,
-        )
+        return one_step_hmc(self)
 
     def adaptation(self, num_warmup, state, target, generator):
         if num_warmup < 1 or not (self.adapt_step_size or self.adapt_mass_matrix):
@@ -201,9 +197,12 @@ def _turned_halves(start_prefix, start_v, middle, rho_end, end_v) -> Tensor:
     and the first half's last leaf (p, Σp). The three checks are batched: ``[3, C, D]``."""
     middle_prefix, middle_p, middle_v, last_p, last_v = middle
     rho = torch.stack(
-        (rho_end - start_prefix, middle_prefix - start_prefix + middle_p,
-         rho_end - middle_prefix + last_p)
-    )  # fmt: skip
+        (
+            rho_end - start_prefix,
+            middle_prefix - start_prefix + middle_p,
+            rho_end - middle_prefix + last_p,
+        )
+    )
     first = torch.stack((start_v, start_v, last_v))
     second = torch.stack((end_v, middle_v, end_v))
     return _turned(rho, first, second).any(0)
