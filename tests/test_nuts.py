@@ -250,6 +250,10 @@ def test_info_counts_and_summary():
     assert footer["max_tree_depth_hits"] == int((depth == 3).sum()) > 0
     torch.testing.assert_close(chains.e_bfmi(), diagnostics.e_bfmi(chains.info["energy"]))
     assert footer["e_bfmi_min"] == round(float(chains.e_bfmi().min()), 3) > 0.3
+    per_chain = chains.summary().per_chain
+    assert len(per_chain["e_bfmi"]) == len(per_chain["divergent"]) == 32
+    assert per_chain["divergent"] == chains.info["divergent"].sum(0).tolist()
+    assert "per chain e_bfmi: [" in str(chains.summary())
 
 
 def test_at_most_one_host_sync_per_doubling(monkeypatch):

@@ -115,7 +115,12 @@ class Chains:
                     else int(value.sum().item())
                 )
         footer.update(self._tree_statistics())
-        return Summary(names, columns, footer, max_rows)
+        per_chain = {}
+        if "energy" in self.info and self.info["energy"].shape[0] >= 2:
+            per_chain["e_bfmi"] = [round(v, 3) for v in self.e_bfmi().cpu().tolist()]
+        if "divergent" in self.info:
+            per_chain["divergent"] = self.info["divergent"].sum(0).cpu().tolist()
+        return Summary(names, columns, footer, max_rows, per_chain)
 
     def _tree_statistics(self) -> dict:
         """NUTS's tree-depth histogram and max-depth hits; E-BFMI where energies exist."""
@@ -156,12 +161,19 @@ class Chains:
 
 
 class Summary:
-    """A printable table: one row per coordinate, columns of diagnostics, a footer."""
+    """A printable table: one row per coordinate, columns of diagnostics, a footer of run
+    statistics, and per-chain statistics (``per_chain``: E-BFMI, divergences)."""
 
     def __init__(
-        self, names: list[str], columns: dict[str, Tensor], footer: dict, max_rows: int = 50
+        self,
+        names: list[str],
+        columns: dict[str, Tensor],
+        footer: dict,
+        max_rows: int = 50,
+        per_chain: dict[str, list] | None = None,
     ):
         self.names, self.columns, self.footer, self.max_rows = names, columns, footer, max_rows
+        self.per_chain = per_chain or {}
 
     def to_dict(self) -> dict[str, list]:
         return {"name": self.names} | {k: v.tolist() for k, v in self.columns.items()}
@@ -184,6 +196,9 @@ class Summary:
         if len(self.names) > self.max_rows:
             lines.append(f"... {len(self.names) - self.max_rows} more rows (to_csv has all)")
         lines.append("  ".join(f"{k}={v}" for k, v in self.footer.items()))
+        for key, values in self.per_chain.items():
+            more = f" ... ({len(values)} chains)" if len(values) > self.max_rows else ""
+            lines.append(f"per chain {key}: {values[: self.max_rows]}{more}")
         return "\n".join(lines)
 
     __repr__ = __str__
