@@ -50,6 +50,6 @@ bench: install bench-peers
 	$(PYTHON) benchmarks/generative.py
 	$(PYTHON) benchmarks/render.py
 
-# NUTS / ChEES / HMC / MALA against NumPyro, BlackJAX and Pyro (about an hour on 2 cores).
+# NUTS / ChEES / HMC / MALA against NumPyro, BlackJAX and Pyro (about 30 minutes on 2 cores).
 bench-peers: install-bench
 	$(PYTHON) benchmarks/samplers.py --peers

@@ -305,7 +305,8 @@ class SyncingMALA(MALA):
 
 
 def loop_syncs(sampler, progress: bool, device, steps: int = 100):
-    """(syncs in init, in the rest of sample(), "k, ...": after step k; 0: in the first step)"""
+    """(syncs in init, in the loop of sample(), "k, ...": after step k (0: in the first
+    step), after the loop — where sample() synchronises with the device anyway)"""
     x0, target, marks = start_state(64, 2, device), TARGETS[AUTOGRAD], []
 
     def record(*_):
@@ -316,9 +317,9 @@ def loop_syncs(sampler, progress: bool, device, steps: int = 100):
         marks.append(2 * count[0])  # sample() runs the same init again
         sample(target, sampler, x0, steps, progress=progress, seed=0, callback=record)
         record()
-    at = [k for k in range(steps + 1) if marks[k + 1] > marks[k]]
+    at = [k for k in range(steps) if marks[k + 1] > marks[k]]
     listed = ", ".join(map(str, at[:6])) + " ..." * (len(at) > 6)
-    return marks[0] // 2, marks[-1] - marks[0], listed or "-"
+    return marks[0] // 2, marks[-2] - marks[0], listed or "-", marks[-1] - marks[-2]
 
 
 def sync_section(device) -> tuple[list[str], list[str]]:
@@ -327,8 +328,8 @@ def sync_section(device) -> tuple[list[str], list[str]]:
     makers[control] = lambda: SyncingMALA(**fixed_params("mala", 2))
     rows, failures = [], []
     for label, make in makers.items():
-        init, quiet, quiet_at = loop_syncs(make(), False, device)
-        _, shown, shown_at = loop_syncs(make(), True, device)  # a fresh sampler: no caches
+        init, quiet, quiet_at, after = loop_syncs(make(), False, device)
+        _, shown, shown_at, _ = loop_syncs(make(), True, device)  # a fresh sampler: no caches
         # NUTS asks once per doubling whether a chain still builds: <= max_tree_depth a step
         allowed = 100 * make().max_tree_depth if label == "nuts" else 0
         if label == control:
@@ -339,20 +340,24 @@ def sync_section(device) -> tuple[list[str], list[str]]:
         else:
             ok, check = True, "unadjusted: not checked"
         failures += [] if ok else [label]
-        rows.append([f"`{label}`", init, quiet, quiet_at, shown, shown_at, check])
+        rows.append([f"`{label}`", init, quiet, quiet_at, after, shown, shown_at, check])
     text = (
         "Calls of `torch.Tensor." + "`, `".join(SYNC_METHODS) + "` (each copies a value to "
         "the host: a sync on CUDA) counted by wrapping them during a 100-step `sample()` of a "
         "fresh sampler (C = 64, d = 2, log_prob-only N(0, I), num_warmup = 0). *init*: "
-        "`sampler.init`; *loop*: the rest of `sample()`; *after steps*: k where a sync "
-        f"followed the k-th step (0: inside the first). REFRESH_EVERY = {REFRESH_EVERY}. An "
+        "`sampler.init`; *loop*: the loop of `sample()`, to the last step's callback; *after "
+        "steps*: k where a sync followed the k-th step (0: inside the first); *after the loop*: "
+        "at the end of `sample()`, which synchronises with the device there anyway (the "
+        "per-chain gradient counts of `nuts` and `chees` are read then). "
+        f"REFRESH_EVERY = {REFRESH_EVERY}. An "
         "adjusted sampler syncing in the loop with progress=False fails the run (NUTS: more "
         "than one sync per doubling, `max_tree_depth` per transition), as does a "
         "missed negative control (a MALA that calls `float()` on its acceptance every step). "
         "On the CPU these are candidate syncs: a tensor that stays on the host under CUDA "
         "does not synchronise there."
     )
-    header = "sampler|init|loop, progress=False|after steps|loop, progress=True|after steps|check"
+    header = "sampler|init|loop, progress=False|after steps|after the loop|loop, progress=True|"
+    header += "after steps|check"
     return section("## 4. Host-device syncs in the `sample()` loop", text, header, rows), failures
 
 
