@@ -160,18 +160,6 @@ class FitClock(L.Callback):
         }
 
 
-class FinalCheckpoint(L.Callback):
-    """Saves the weights at the end of ``fit`` to ``path`` (EMA weights where the EMA callback
-    is on). ``last.ckpt`` is no substitute: Lightning 2.6's ``save_last=True`` copies only
-    the checkpoints ``ModelCheckpoint`` saves, i.e. the best step of the monitored metric."""
-
-    def __init__(self, path: str):
-        self.path = path
-
-    def on_fit_end(self, trainer, pl_module) -> None:
-        trainer.save_checkpoint(self.path)
-
-
 def compose_train(overrides: list[str]):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         return compose(config_name="train", overrides=overrides)
@@ -868,7 +856,6 @@ def _rel(path: Path) -> Path:
 # --- toys2: issue 11's EBMs and score models on two 2-D toys -----------------------------------
 
 TOYS2 = ("eight_gaussians", "checkerboard")
-FINAL_CKPT = "final.ckpt"  # the weights at the end of training (FinalCheckpoint)
 TOYS2_STEPS = (1000, 30)  # training steps of every model (full run, --quick); option --toys2-steps
 TOYS2_SAMPLES = (2000, 500)  # samples per model for the MMD and the mode coverage
 TOYS2_BOX = (-5.0, 5.0)  # exact_2d normalises every density on this square (the data: [-4.2, 4.2])
@@ -902,7 +889,6 @@ def toys2_runs(cfg, toy: str) -> dict[str, tuple[str, list[str]]]:
     ]
     if cfg.quick:
         common += ["data.num_train=1024", "data.num_val=256"]
-    common.append(f"+callbacks.final._target_={__name__}.FinalCheckpoint")
     out = {}
     for name, (overrides, k, m) in EBM_NEGATIVES.items():
         leapfrog = ", 5 leapfrog each" if name == "hmc" else ""
@@ -1116,7 +1102,7 @@ def training_rows(model, net: nn.Module, batch: Tensor) -> float:
 
 def toys2_model(cfg, name: str, data: dict, batch: Tensor) -> dict:
     """Load ``work_dir/name``'s final weights and evaluate them (:func:`toys2_evaluate`)."""
-    model = load_checkpoint(run_dir(cfg, name) / FINAL_CKPT)
+    model = checkpoint(cfg, name)
     model.eval()
     net = model.energy if isinstance(model, RecoveryLikelihood) else model.net
 
@@ -1138,8 +1124,7 @@ def toys2(cfg) -> dict:
         models: dict = {}
         for name, (label, overrides) in plan.items():
             run = f"toys2_{toy}_{name}"
-            final = f"+callbacks.final.path={run_dir(cfg, run) / FINAL_CKPT}"
-            record = train_run(cfg, run, [*overrides, final])
+            record = train_run(cfg, run, overrides)
             models[name] = {"label": label, "fit": record, **toys2_model(cfg, run, data, batch)}
             log(f"{toy}: {name}: {_toys2_summary(models[name])}")
         log(f"{toy}: TorchEBM")

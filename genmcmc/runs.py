@@ -1,6 +1,7 @@
 """What ``train.py`` and ``sample.py`` share: building a model from a run config, the trainer
 options an optimizer needs, drawing samples through ``trainer.predict``, writing a run's
-samples, image grid and metrics, and the atomic checkpoint plugin of the trainer configs."""
+samples, image grid and metrics, the atomic checkpoint plugin of the trainer configs and the
+checkpoint callback whose ``last.ckpt`` is the end of ``fit``."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from typing import Any
 import torch
 from hydra.utils import get_class, instantiate
 from lightning.pytorch.callbacks import BasePredictionWriter
+from lightning.pytorch.callbacks import ModelCheckpoint as LightningModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
@@ -29,6 +31,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "AtomicCheckpointIO",
+    "ModelCheckpoint",
     "SampleWriter",
     "build_model",
     "data_info",
@@ -260,3 +263,43 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         if storage_options is not None or "://" in str(path):
             return super().save_checkpoint(checkpoint, path, storage_options)
         atomic_save(checkpoint, path)
+
+
+class ModelCheckpoint(LightningModelCheckpoint):
+    """Lightning's ``ModelCheckpoint`` whose ``last.ckpt`` always holds the end of ``fit``.
+
+    Lightning writes ``last.ckpt`` only when it saves a monitored checkpoint, i.e. after a
+    validation run: a fit that ends between two (``max_steps``, or ``max_epochs`` not a multiple
+    of ``check_val_every_n_epoch``) would leave a ``last.ckpt`` of an earlier step, from which a
+    resume repeats steps and ``sample.py`` draws from older weights. This one also writes it at
+    the train epoch end after which ``fit`` stops, if it is older: still inside the epoch, so a
+    weight-averaging callback (EMA) stores both the average (``state_dict``) and the current
+    weights, and a resume is exact; after ``on_train_end`` the current weights would be gone."""
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        super().on_train_epoch_end(trainer, pl_module)
+        if (
+            self.save_last
+            and not self._should_skip_saving_checkpoint(trainer)
+            and self._last_global_step_saved != trainer.global_step
+            and _fit_stops_after_this_epoch(trainer)
+        ):
+            self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+
+
+def _fit_stops_after_this_epoch(trainer) -> bool:
+    """Whether ``trainer.fit`` ends after the epoch whose ``on_train_epoch_end`` runs now: the
+    conditions of Lightning's ``_FitLoop.done`` (which logs as it checks), read without side
+    effects; ``should_stop`` is taken as final even before ``min_epochs``/``min_steps``, so at
+    worst one ``last.ckpt`` too many is written."""
+    loop = trainer.fit_loop
+    max_steps, max_epochs = trainer.max_steps, trainer.max_epochs
+    return (
+        (max_steps != -1 and trainer.global_step >= max_steps)
+        or (
+            max_epochs is not None
+            and max_epochs != -1
+            and loop.epoch_progress.current.processed >= max_epochs
+        )
+        or trainer.should_stop
+    )

@@ -280,20 +280,40 @@ def _state(path: Path) -> dict:
 
 
 def test_resumed_run_equals_uninterrupted_run(tmp_path):
+    """Validation every second epoch, so both runs end between validations: ``last.ckpt``
+    must still be the end of the fit, with the EMA and the current weights."""
+    every2 = TOY + ["trainer.check_val_every_n_epoch=2"]
     full, first, resumed = tmp_path / "full", tmp_path / "first", tmp_path / "resumed"
-    train_script.train(compose_train(TOY + ["trainer.max_epochs=2"], full))
-    train_script.train(compose_train(TOY + ["trainer.max_epochs=1"], first))
+    train_script.train(compose_train(every2 + ["trainer.max_epochs=3"], full))
+    train_script.train(compose_train(every2 + ["trainer.max_epochs=1"], first))
     last = first / "checkpoints" / "last.ckpt"
-    train_script.train(compose_train(TOY + ["trainer.max_epochs=2", f"ckpt_path={last}"], resumed))
+    train_script.train(
+        compose_train(every2 + ["trainer.max_epochs=3", f"ckpt_path={last}"], resumed)
+    )
     a, b = _state(full / "checkpoints" / "last.ckpt"), _state(resumed / "checkpoints" / "last.ckpt")
     assert a.keys() == b.keys() and any(k.startswith("current.") for k in a)  # EMA + weights
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
     # negative control: a different seed gives different weights
     other = tmp_path / "other"
-    train_script.train(compose_train(TOY + ["trainer.max_epochs=2", "seed=1"], other))
+    train_script.train(compose_train(every2 + ["trainer.max_epochs=3", "seed=1"], other))
     c = _state(other / "checkpoints" / "last.ckpt")
     assert any(not torch.equal(a[k], c[k]) for k in a)
+
+
+@pytest.mark.parametrize(
+    "stop, steps",
+    [(["trainer.max_epochs=3"], 12), (["trainer.max_epochs=null", "trainer.max_steps=6"], 6)],
+    ids=["max_epochs", "max_steps_mid_epoch"],
+)
+def test_last_checkpoint_is_the_end_of_fit(stop, steps, tmp_path):
+    """512 points in batches of 128: 4 steps an epoch, validation after epoch 2 only."""
+    cfg = compose_train(TOY + ["trainer.check_val_every_n_epoch=2", *stop], tmp_path)
+    train_script.train(cfg)
+    ckpt = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)
+    assert ckpt["global_step"] == steps
+    average, current = ckpt["state_dict"], ckpt["current_model_state"]  # saved before EMA's
+    assert any(not torch.equal(average[k], current[k]) for k in average)  # on_train_end
 
 
 def test_non_finite_loss_stops_with_a_clear_error(tmp_path):

@@ -1,5 +1,5 @@
 model_checkpoint:
-  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  _target_: genmcmc.runs.ModelCheckpoint   # Lightning's, with last.ckpt written at the end of fit
   dirpath: ${output_dir}/checkpoints
   filename: "epoch{epoch:03d}"
   auto_insert_metric_name: false
