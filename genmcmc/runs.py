@@ -5,6 +5,7 @@ checkpoint callback whose ``last.ckpt`` is the end of ``fit``."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import logging
 import math
@@ -17,6 +18,7 @@ from lightning.pytorch.callbacks import BasePredictionWriter
 from lightning.pytorch.callbacks import ModelCheckpoint as LightningModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import InterpolationKeyError
 from torch import Tensor
 from torchvision.utils import save_image
 
@@ -87,7 +89,9 @@ def model_sampler_config(cfg: DictConfig, model_class: type | None = None) -> Di
     """The sampler config of ``cfg`` for the model: ``cfg.sampler`` (the MCMC registry) or
     ``cfg.diffusion_sampler``, whichever group ``model_class.sampler_group`` names (default:
     the class of ``cfg.model``); ``None`` when that group is unset. A sampler set in the other
-    group is a ``ValueError`` here, before any data is loaded or training starts."""
+    group, or keys the chosen sampler does not take (an experiment's settings for its own
+    sampler, kept when ``sampler=`` picks another), are a ``ValueError`` here, before any data
+    is loaded or training starts."""
     model_class = model_class or get_class(cfg.model._target_)
     wanted = model_class.sampler_group
     for group in SAMPLER_GROUPS:
@@ -98,7 +102,42 @@ def model_sampler_config(cfg: DictConfig, model_class: type | None = None) -> Di
                 f"({wanted}={'|'.join(sampler_names(model_class.sampler_types))}); got "
                 f"{group}={choice}. Drop {group}=..., or pick a model that draws from {group}"
             )
-    return cfg.get(wanted)
+    node = cfg.get(wanted)
+    if node is not None:
+        _check_sampler_node(node, wanted, _choice(cfg, wanted), model_class)
+    return node
+
+
+def _check_sampler_node(node: DictConfig, group: str, choice: str, model_class: type) -> None:
+    """The node resolves (a preset may read the model's keys) and every key is a parameter of
+    its ``_target_`` (unless that takes ``**kwargs``)."""
+    try:
+        OmegaConf.to_container(node, resolve=True)
+    except InterpolationKeyError as error:
+        missing = (
+            error.msg.splitlines()[0].removeprefix("Interpolation key ").removesuffix(" not found")
+        )
+        raise ValueError(
+            f"{group}={choice} reads {missing} (for {group}.{error.key}), which this config "
+            f"(model {model_class.__name__}) does not have: that {group} config is for another "
+            f"model, or set {group}.{error.key} on the command line"
+        ) from error
+    target = node.get("_target_")
+    if target is None:
+        return
+    params = inspect.signature(get_class(target)).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return
+    unknown = [k for k in node if not str(k).startswith("_") and k not in params]
+    if unknown:
+        valid = [k for k in params if k != "self"]
+        removal = " ".join(f"~{group}.{k}" for k in unknown)
+        raise ValueError(
+            f"{group}={choice}{'' if choice == target else f' ({target})'} takes no "
+            f"{', '.join(unknown)}: settings for another "
+            f"sampler (an experiment's for its own, kept when {group}= picks another). It takes "
+            f"{', '.join(valid)}. Remove them ({removal}) or keep the experiment's {group}"
+        )
 
 
 def _choice(cfg: DictConfig, group: str) -> str:

@@ -29,15 +29,22 @@ def compose_sample(overrides: list[str]):
     ("group_name", "registry"), [("sampler", SAMPLERS), ("diffusion_sampler", DIFFUSION_SAMPLERS)]
 )
 def test_registries_equal_their_config_groups(group_name, registry):
-    """configs/sampler holds exactly the MCMC registry, configs/diffusion_sampler exactly the
-    diffusion samplers; every config instantiates its class under its registry name."""
+    """configs/sampler holds the MCMC registry, configs/diffusion_sampler the diffusion
+    samplers: one config per registry name, which instantiates its class, plus presets (a
+    paper's recipe) whose defaults start from one of them and build the same class."""
     assert set(SAMPLERS).isdisjoint(DIFFUSION_SAMPLERS)
-    assert set(group(group_name)) == set(registry)
+    assert set(group(group_name)) >= set(registry)
     for name, cls in registry.items():
         assert get_class(OmegaConf.load(CONFIGS / group_name / f"{name}.yaml")._target_) is cls
         assert cls.name == name
         built = instantiate(compose_sample([f"{group_name}={name}"])[group_name])
         assert built.name == name and isinstance(built, Sampler) == (group_name == "sampler")
+    for preset in set(group(group_name)) - set(registry):
+        base = OmegaConf.load(CONFIGS / group_name / f"{preset}.yaml").defaults[0]
+        while base not in registry:  # a preset of a preset
+            base = OmegaConf.load(CONFIGS / group_name / f"{base}.yaml").defaults[0]
+        target = compose_sample([f"{group_name}={preset}"])[group_name]._target_
+        assert get_class(target) is registry[base], preset
 
 
 def test_noise_conditional_annealing_from_overrides():

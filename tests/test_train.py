@@ -168,6 +168,66 @@ def test_a_sampler_of_the_wrong_group_is_an_error_before_data_or_training(
     assert not no_fit and not loaded
 
 
+def _sampler_conflicts(pairs: list[tuple[str, str]]) -> dict[tuple[str, str], str]:
+    """``experiment=X <group>=Y`` for each (X, Y): the sampler is built, or its config error
+    (a ``ValueError`` before any data loads) is returned; any other exception propagates."""
+    from genmcmc.runs import model_sampler_config
+
+    conflicts = {}
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        for experiment, option in pairs:
+            base = compose("train", [f"experiment={experiment}"])
+            g = get_class(base.model._target_).sampler_group
+            cfg = compose("train", [f"experiment={experiment}", f"{g}={option}"])
+            try:
+                node = model_sampler_config(cfg)
+            except ValueError as error:
+                conflicts[experiment, option] = str(error)
+                continue
+            instantiate(node)
+    return conflicts
+
+
+def test_an_experiment_takes_another_sampler_or_names_the_conflict():
+    """``experiment=X sampler=Y``: an experiment keeps no settings of its own sampler in its
+    body (they are presets, ``configs/sampler/annealed_langevin_ncsn.yaml``), so picking another
+    sampler builds it; where a key stays (or a preset reads keys another model lacks), the
+    error names it before any data loads."""
+    conflicts = _sampler_conflicts(
+        [
+            ("ebm_toy", "mh"),  # the experiment's own documented switch
+            ("ncsn_toy", "ula"),
+            ("ncsn_digits", "mala"),
+            ("sde_digits", "ode"),
+            ("recovery_likelihood_toy", "mh"),  # keeps its ULA step, in units of sigma
+            ("ebm_toy", "annealed_langevin_ncsn"),  # an NCSN preset on an EBM
+        ]
+    )
+    assert conflicts.keys() == {
+        ("recovery_likelihood_toy", "mh"),
+        ("ebm_toy", "annealed_langevin_ncsn"),
+    }
+    assert "takes no step_size" in conflicts["recovery_likelihood_toy", "mh"]
+    assert "(~sampler.step_size)" in conflicts["recovery_likelihood_toy", "mh"]
+    assert "reads 'model.num_scales'" in conflicts["ebm_toy", "annealed_langevin_ncsn"]
+
+
+@pytest.mark.slow
+def test_every_experiment_takes_every_sampler_of_its_group_or_names_the_conflict():
+    """The same over all experiments × all options of their sampler group (~17 s of Hydra
+    composition): the only conflicts are the NCSN presets on other models and the one above."""
+    pairs = []
+    for experiment in group("experiment"):
+        g = get_class(compose_train([f"experiment={experiment}"]).model._target_).sampler_group
+        pairs += [(experiment, option) for option in group(g)]
+    conflicts = _sampler_conflicts(pairs)
+    presets = {"annealed_langevin_ncsn", "annealed_langevin_ncsnv2"}
+    expected = {("recovery_likelihood_toy", "mh")} | {
+        (e, o) for e, o in pairs if o in presets and not e.startswith("ncsn_")
+    }
+    assert conflicts.keys() == expected
+
+
 def test_degenerate_samples_get_a_nan_metric_not_an_error(caplog):
     from genmcmc.data import ToyDataModule
     from genmcmc.runs import sample_quality

@@ -8,10 +8,8 @@
 defaults:
   - override /data: eight_gaussians
   - override /model: ebm
-  - override /sampler: ula
+  - override /sampler: ula    # step_size 0.01 (its default); no sampler keys here, so sampler= may pick any
 
-sampler:
-  step_size: 0.01
 data:
   batch_size: 256          # 40 batches per epoch
 model:

@@ -6,7 +6,7 @@
 defaults:
   - override /data: digits
   - override /model: score
-  - override /sampler: annealed_langevin
+  - override /sampler: annealed_langevin_ncsnv2   # sampler=ula|mala|... replace it cleanly
 
 data:
   data_range: [-1.0, 1.0]
@@ -17,11 +17,4 @@ trainer:
 callbacks:
   ema:
     decay: 0.995
-sampler:                   # noise-conditional mode on the model's levels
-  initial_temperature: null
-  sigma_max: ${model.sigma_max}
-  sigma_min: ${model.sigma_min}
-  num_levels: ${model.num_scales}
-  steps_per_level: 5
-  step_size: 1.2e-5        # technique 4 (gamma = 1.35, T = 5): eps = 2.4e-5 = 2 * step_size
 num_grid_samples: 64
