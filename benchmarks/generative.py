@@ -1,9 +1,9 @@
 """Generative models on the CPU: DDPM training throughput, the diffusion samplers' speed and
 sample quality, and bits/dim of the VAE, HVAE, DDPM and VDM on the 8×8 digits; issue 11's
-EBMs and score models on two 2-D toys.
+EBMs and score models on two 2-D toys and on the digits.
 
-    python benchmarks/generative.py                 # both blocks (~30 + ~13 min on 2 free cores)
-    python benchmarks/generative.py --only toys2    # the issue-11 block alone (~13 min)
+    python benchmarks/generative.py                 # all blocks (~30 + ~13 + ~45 min, 2 free cores)
+    python benchmarks/generative.py --only toys2    # one block: generative | toys2 | digits2
     python benchmarks/generative.py --quick         # smoke run (~2 min per block), prints only
     python benchmarks/generative.py --skip-train    # reuse the checkpoints in --work-dir
     python benchmarks/generative.py --output other.md --work-dir /tmp/elsewhere
@@ -34,13 +34,17 @@ Every model is trained by ``train.train(cfg)`` of ``train.py`` on a config compo
    net when it is installed. Exact test NLL and KL(data ‖ model) of each model's density
    (``metrics.exact_2d``), MMD of 2000 samples, the eight-gaussians mode coverage, training
    and sampling wall time, net evaluations per training step and per sample.
+6. ``--only digits2`` (block ``digits2``): DDPM (the default run), NCSN (``ncsn_digits``), the
+   VE score SDE (``sde_digits``) and the EBM (``ebm_digits``) trained for the same 1500 steps
+   on the digits; the digits Fréchet distance (N = 1437, 3 seeds where a sampler is cheap)
+   and the time and network evaluations per image of each one's samplers (``digits2_samplers``).
 
 Sample grids go to ``docs/img/ddpm_digits_samplers.png`` and ``docs/img/ddpm_toys.png``
 (``--quick``: into the work dir), the toys2 scatter plots to ``docs/img/ebm_score_toys.png``
-(none with ``--quick``). Only the blocks between ``<!-- BEGIN generative -->`` /
-``<!-- END generative -->`` and ``<!-- BEGIN toys2 -->`` / ``<!-- END toys2 -->`` of the
-report file are written (the markers are appended if absent); the rest of the file belongs
-to the other benchmarks.
+(none with ``--quick``), the digits2 grids to ``docs/img/score_ebm_digits.png``. Only the
+report file's blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->`` (name:
+generative, toys2, digits2) are written (the markers are appended if absent); the rest of
+the file belongs to the other benchmarks.
 
 Threads: ``torch.set_num_threads(2)``. Unless ``OMP_WAIT_POLICY`` is already set, it is set
 to ``PASSIVE`` before torch is imported: with OpenMP's default spinning, two torch threads on
@@ -49,7 +53,7 @@ on free cores passive waiting cost at most ~4% (a UNet call on 1024 digits: 0.27
 against 0.27-0.28 s). Every timed section records the load average at its start and end and
 the CPU time other processes used during it (from ``/proc/stat``), and is flagged as
 disturbed when the latter exceeds ``DISTURBED_CORES``. ``--report-only`` renders the blocks
-again from ``--work-dir/results.json`` and ``--work-dir/toys2/results.json``.
+again from ``--work-dir/results.json``, ``toys2/results.json`` and ``digits2/results.json``.
 """
 
 from __future__ import annotations
@@ -221,8 +225,8 @@ def test_split(overrides: list[str]) -> Tensor:
     return torch.cat(list(datamodule.test_dataloader()))
 
 
-def sampler_from_config(overrides: list[str]):
-    return instantiate(compose_train([*overrides, "output_dir=/unused"]).diffusion_sampler)
+def sampler_from_config(overrides: list[str], group: str = "diffusion_sampler"):
+    return instantiate(compose_train([*overrides, "output_dir=/unused"])[group])
 
 
 # --- 1 and 2: DDPM on digits ----------------------------------------------------------------
@@ -454,7 +458,12 @@ def toy_mmd(cfg, name: str, overrides: list[str]) -> dict:
 # --- pictures ---------------------------------------------------------------------------------
 
 
-def digits_picture(grids: dict[str, Tensor], fds: dict[str, float], path: Path) -> Path:
+def digits_picture(
+    grids: dict[str, Tensor],
+    fds: dict[str, float],
+    path: Path,
+    title: str = "DDPM on the 8×8 digits: the first 64 samples of each sampler (seed 0)",
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -468,7 +477,7 @@ def digits_picture(grids: dict[str, Tensor], fds: dict[str, float], path: Path) 
         title = name if name not in fds else f"{name}\nFD {fds[name]:.1f}"
         ax.set_title(title, fontsize=10)
         ax.axis("off")
-    fig.suptitle("DDPM on the 8×8 digits: the first 64 samples of each sampler (seed 0)")
+    fig.suptitle(title)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
@@ -1266,6 +1275,180 @@ def toys2_report(meta: dict, res: dict, rendered_again: bool = False) -> str:
     return "\n".join(lines)
 
 
+# --- digits2: issue 11's score models and EBM on the digits, against DDPM at the same budget ---
+
+DIGITS2_STEPS = 1500  # training steps of every model: the default run's 125 epochs × 12 batches
+DIGITS2_RUNS = {  # name: (label, overrides of configs/train.yaml)
+    "ddpm": ("DDPM (`python train.py`)", []),
+    "ncsn": ("NCSN (`experiment=ncsn_digits`)", ["experiment=ncsn_digits"]),
+    "sde": ("score SDE, VE (`experiment=sde_digits`)", ["experiment=sde_digits"]),
+    "ebm": ("EBM (`experiment=ebm_digits`)", ["experiment=ebm_digits"]),
+}
+
+
+def digits2_samplers(cfg) -> list[tuple[str, str, str, list[str] | None, int]]:
+    """(run, name, label, sampler overrides or None for the checkpoint's own, seeds)."""
+    seeds = 1 if cfg.quick else 3
+    pc = ["diffusion_sampler.num_steps=20"] if cfg.quick else []
+    return [
+        ("ddpm", "ddim50", "`DDIM(50, eta=0)`", ["diffusion_sampler=ddim"], seeds),
+        ("ncsn", "al_T5", "annealed Langevin, 24 levels × 5 steps (the experiment's)", None, seeds),
+        (
+            "ncsn",
+            "al_T20",
+            "annealed Langevin, 24 levels × 20 steps, step 5e-6",
+            ["sampler.steps_per_level=20", "sampler.step_size=5e-6"],
+            1,
+        ),
+        ("sde", "pc", "PC: reverse diffusion + 1 ULA step, 200 levels, snr 0.16", pc or None, 1),
+        (
+            "sde",
+            "ode_heun50",
+            "probability-flow ODE, Heun, 50 steps",
+            ["diffusion_sampler=ode"],
+            seeds,
+        ),
+        ("ebm", "noise200", "200 ULA steps from noise (the experiment's `sample()`)", None, 1),
+        ("ebm", "buffer200", "200 ULA steps from the replay buffer", None, 1),
+    ]
+
+
+def digits2(cfg) -> dict:
+    """Train the four runs for ``DIGITS2_STEPS`` steps; FD and time per image of each sampler."""
+    budget = [f"trainer.max_epochs={2 if cfg.quick else DIGITS2_STEPS // 12}"]
+    budget += ["trainer.check_val_every_n_epoch=1"] if cfg.quick else []
+    plan = {k: [*over, *budget] for k, (_, over) in DIGITS2_RUNS.items()}
+    res: dict = {"train": {k: train_run(cfg, f"digits2_{k}", v) for k, v in plan.items()}}
+    n = cfg.num_fd_samples
+    train_images = load_digits("train")[0].float() / 16
+    res["floor"] = metrics.digits_frechet_distance(train_images[:n])
+    res["samplers"], grids = {}, {"data (train split)": train_images[:64]}
+    for run, name, label, overrides, num_seeds in digits2_samplers(cfg):
+        model = checkpoint(cfg, f"digits2_{run}")
+        if overrides is None:
+            sampler = model.sampler
+        else:
+            sampler = sampler_from_config([*plan[run], *overrides], model.sampler_group)
+        if name == "buffer200":
+            model.sample_init = "buffer"
+        data_range = model.run_config["data_info"]["data_range"]
+        fds, first = [], None
+        for seed in range(SEED, SEED + num_seeds):
+            log(f"digits2: {n} samples, {run} {name}, seed {seed}")
+            x, rec = draw(model, sampler, n, seed)
+            unit = to_unit_range(x, data_range)
+            fds.append(metrics.digits_frechet_distance(unit))
+            if first is None:
+                first = {
+                    **rec,
+                    "fd_requantised": metrics.digits_frechet_distance((unit * 16).round() / 16),
+                }
+                grids[f"{run} {name}"] = unit[:64]
+        res["samplers"][f"{run}/{name}"] = {
+            "label": label,
+            "run": run,
+            "fds": fds,
+            "fd": mean_se(fds),
+            **first,
+        }
+        log(f"digits2: {run} {name}: FD {fds}, {first['wall_s']:.1f} s for seed {SEED}")
+    res["grids"] = grids
+    return res
+
+
+def digits2_report(meta: dict, res: dict, rendered_again: bool = False) -> str:
+    cfg = SimpleNamespace(**meta)
+    lines = [
+        "## Issue 11: NCSN, score SDE and EBM on the digits against DDPM at the same budget",
+        "",
+        f"- date: {cfg.date}",
+        f"- command: `{cfg.command}`",
+        f"- machine: {cfg.machine}; device `cpu`",
+        f"- {cfg.versions}",
+        f"- load average (1, 5, 15 min) at start: {cfg.load_start}; at the end: {cfg.load_end}; "
+        "other processes may share this machine",
+        f"- work dir `{cfg.work_dir}`"
+        + (" (**--skip-train**: models trained by an earlier run)" if cfg.skip_train else ""),
+        "",
+    ]
+    if rendered_again:
+        lines.insert(
+            -1, "- rendered again from that run's `digits2/results.json` (`--report-only`)"
+        )
+    if cfg.quick:
+        lines += ["**Quick smoke run: tiny settings, not for comparison.**", ""]
+    lines += [
+        "Every model is trained by `train.train` for the same number of Adam steps (batch 128, "
+        "125 epochs of 12 batches = 1500 steps: the default run's budget; the EBM's "
+        "experiment trains 100 epochs and is given 125 here), EMA 0.995 except the EBM (no "
+        "EMA), then sampled from its `last.ckpt`. One training step costs different work: "
+        "DDPM, NCSN and the score SDE one network evaluation per datum (plus its backward), "
+        "the EBM 40 ULA steps of its conv energy plus the loss.",
+        "",
+        "| model | fit s | s/step | final val/loss |",
+        "|---|---|---|---|",
+    ]
+    for run, (label, _) in DIGITS2_RUNS.items():
+        rec = res["train"][run]
+        val = rec.get("metrics", {}).get("val/loss")
+        lines.append(
+            f"| {label} | {rec['fit_s']:.1f} | {rec['fit_s'] / rec['steps']:.3f} | {fmt(val, 4)} |"
+        )
+    lines += [
+        "",
+        f"N = {cfg.num_fd_samples} samples per sampler and seed (generator seeds {SEED}, "
+        f"{SEED + 1}, …); *FD*: `genmcmc.metrics.digits_frechet_distance` against the test "
+        f"split, mean ± se over the seeds run (*seeds*); data floor (the first "
+        f"{cfg.num_fd_samples} train images against the test split): **{res['floor']:.2f}**. "
+        "*requantised*: seed 0's FD after rounding to the 17 grey levels. *net rows/image*: "
+        "network evaluations per image (the EBM's each with a backward for ∇E); *ms/image*: "
+        "wall time of seed 0 per image.",
+        "",
+        "| model | sampler | net rows/image | ms/image | FD | seeds | FD requantised "
+        "| FD / floor | load | others |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for rec in res["samplers"].values():
+        fd = rec["fd"]
+        spread = f" ± {fd['se']:.2f}" if fd["n"] > 1 else ""
+        lines.append(
+            f"| {DIGITS2_RUNS[rec['run']][0]} | {rec['label']} | {rec['net_rows_per_sample']:.0f} "
+            f"| {1e3 * rec['wall_s'] / cfg.num_fd_samples:.1f} | {fd['mean']:.2f}{spread} | "
+            f"{', '.join(f'{v:.2f}' for v in rec['fds'])} | {rec['fd_requantised']:.2f} | "
+            f"{fd['mean'] / res['floor']:.2f} | {load_cell(rec)} |"
+        )
+    lines += [
+        "",
+        (f"Sample grids: `{cfg.digits2_png}`. " if cfg.digits2_png else "")
+        + f"Section total {cfg.total_s:.0f} s.",
+    ]
+    return "\n".join(lines)
+
+
+def run_digits2(cfg, command: str, output: str | None) -> None:
+    """The ``digits2`` block (issue 11), its results in ``work_dir/digits2/results.json``."""
+    began, load = time.perf_counter(), loadavg()
+    log(f"digits2: start; load average {load}")
+    metrics.digits_classifier()  # trained once and cached (outside every timed section)
+    res = digits2(cfg)
+    fds = {k.replace("/", " "): v["fd"]["mean"] for k, v in res["samplers"].items()}
+    title = "The 8×8 digits after 1500 training steps: the first 64 samples (seed 0)"
+    log(f"wrote {digits_picture(res.pop('grids'), fds, cfg.digits2_png, title)}")
+    meta = {
+        **run_meta(cfg, command, began, load),
+        "digits2_png": None if cfg.quick else str(_rel(cfg.digits2_png)),
+    }
+    meta = json.loads(json.dumps(meta, default=str))
+    path = cfg.work_dir / RESULT_FILES["digits2"][0]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"meta": meta, **res}, indent=2, default=str) + "\n")
+    block = digits2_report(meta, res)
+    print(block)
+    if output:
+        write_block(Path(output), "digits2", block)
+        log(f"wrote the digits2 block of {output}")
+
+
 # --- main -------------------------------------------------------------------------------------
 
 
@@ -1297,7 +1480,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--only",
         choices=SECTIONS,
-        help="run one block: generative (sections 1-4) or toys2 (issue 11); default both",
+        help="run one block: generative (sections 1-4), toys2 or digits2 (issue 11); default all",
     )
     parser.add_argument(
         "--output", help="report file (default benchmarks/RESULTS.md; --quick: none)"
@@ -1351,6 +1534,7 @@ def main(argv: list[str] | None = None) -> int:
         digits_png=pictures / "ddpm_digits_samplers.png",
         toys_png=pictures / "ddpm_toys.png",
         toys2_png=pictures / "ebm_score_toys.png",
+        digits2_png=pictures / "score_ebm_digits.png",
         toys2_steps=args.toys2_steps or TOYS2_STEPS[1 if args.quick else 0],
         toys2_samples=TOYS2_SAMPLES[1 if args.quick else 0],
         **settings,
@@ -1376,6 +1560,8 @@ def main(argv: list[str] | None = None) -> int:
         generative(cfg, command, output)
     if "toys2" in sections:
         run_toys2(cfg, command, output)
+    if "digits2" in sections:
+        run_digits2(cfg, command, output)
     return 0
 
 
@@ -1453,10 +1639,11 @@ def run_toys2(cfg, command: str, output: str | None) -> None:
         log(f"wrote the toys2 block of {output}")
 
 
-SECTIONS = ("generative", "toys2")
+SECTIONS = ("generative", "toys2", "digits2")
 RESULT_FILES = {  # block -> (results file under --work-dir, its renderer)
     "generative": ("results.json", report),
     "toys2": ("toys2/results.json", toys2_report),
+    "digits2": ("digits2/results.json", digits2_report),
 }
 
 
