@@ -1,7 +1,8 @@
 """What ``train.py`` and ``sample.py`` share: building a model from a run config, the trainer
 options an optimizer needs, drawing samples through ``trainer.predict``, writing a run's
 samples, image grid and metrics, the atomic checkpoint plugin of the trainer configs and the
-checkpoint callback whose ``last.ckpt`` is the end of ``fit``."""
+checkpoint callback whose ``last.ckpt`` is the end of ``fit``; and :func:`train`, what
+``python train.py`` runs on its composed config (also for notebooks and benchmarks)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,11 @@ import inspect
 import json
 import logging
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
+import lightning as L
 import torch
 from hydra.utils import get_class, instantiate
 from lightning.pytorch.callbacks import BasePredictionWriter
@@ -42,6 +45,7 @@ __all__ = [
     "predict_samples",
     "sample_quality",
     "to_unit_range",
+    "train",
     "trainer_overrides",
     "write_json",
     "write_samples",
@@ -342,3 +346,41 @@ def _fit_stops_after_this_epoch(trainer) -> bool:
         )
         or trainer.should_stop
     )
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """Fit ``cfg.model`` on ``cfg.data`` (a config composed from ``configs/train.yaml``) into
+    ``cfg.output_dir``: checkpoints, logs, samples and ``metrics.json``, whose final metrics it
+    returns. The model is then ``load_checkpoint(output_dir/checkpoints/last.ckpt)``."""
+    L.seed_everything(cfg.seed, workers=True)
+    out_dir = Path(cfg.output_dir)
+    datamodule = instantiate(cfg.data)
+    model = build_model(cfg, datamodule)
+    trainer: L.Trainer = instantiate(
+        cfg.trainer,
+        callbacks=instantiate_group(cfg.get("callbacks")),
+        logger=instantiate_group(cfg.get("logger")) or False,
+        **trainer_overrides(cfg),
+    )
+    with warnings.catch_warnings():
+        # With OnExceptionCheckpoint, Lightning turns fit(ckpt_path=None) into ckpt_path="last"
+        # (resume from the run folder's own last checkpoint, as after a SLURM requeue) and warns
+        # about it even when the folder is new; docs/training.md explains the behaviour.
+        warnings.filterwarnings("ignore", r".*\(ckpt_path=None\)` was called without a model")
+        warnings.filterwarnings("ignore", r".*there is no last checkpoint available")
+        trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+
+    final = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
+    if cfg.validate_at_end:
+        for results in trainer.validate(model, datamodule=datamodule, verbose=False):
+            final.update({k: float(v) for k, v in results.items()})
+    if trainer.is_global_zero:
+        generator = torch.Generator(device=model.device).manual_seed(cfg.seed)
+        samples = model.sample(cfg.num_grid_samples, generator=generator)
+        data_range = model.run_config["data_info"]["data_range"]
+        write_samples(samples, out_dir, data_range, title=f"{type(model).__name__} samples")
+        final.update(sample_quality(samples, datamodule, seed=cfg.seed))
+        write_json(final, out_dir / "metrics.json")
+        log.info("metrics: %s", final)
+        log.info("wrote checkpoints/, samples.png, samples.pt, metrics.json to %s", out_dir)
+    return final
