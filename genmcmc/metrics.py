@@ -29,6 +29,7 @@ from genmcmc.io import atomic_save
 from genmcmc.validation import check_choice, check_count, check_data_range
 
 __all__ = [
+    "BANDWIDTH_SCALES",
     "mmd",
     "median_distance",
     "bits_per_dim",

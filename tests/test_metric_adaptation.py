@@ -19,9 +19,9 @@ from genmcmc import diagnostics
 from genmcmc.samplers import build
 from genmcmc.samplers.adaptation import (
     HEURISTIC_ACCEPT,
-    initial_step_size,
     regularized_covariance,
     slow_windows,
+    step_size_heuristic,
 )
 from genmcmc.samplers.chees import halton
 from genmcmc.samplers.metric import Metric
@@ -324,19 +324,20 @@ def test_initial_step_size_follows_stans_rule(start):
     target = Gaussian(zeros, torch.ones(HEURISTIC_DIM, dtype=F64))
     sampler = build("hmc", step_size=start, num_steps=1)
     state = sampler.init(target.sample(10000, generator(19)), target)
-    found = initial_step_size(sampler, state, target, generator(20))
+    found, grad_evals = step_size_heuristic(sampler, state, target, generator(20))
 
-    def rule(threshold: float) -> float:
-        step = start
+    def rule(threshold: float) -> tuple[float, int]:
+        """The step found and the one-leapfrog probes (one gradient each) it took."""
+        step, probes = start, 1
         up = one_step_acceptance(step) > threshold
         while True:
-            step = step * 2 if up else step / 2
+            step, probes = (step * 2 if up else step / 2), probes + 1
             if (one_step_acceptance(step) > threshold) != up:
-                return step
+                return step, probes
 
     assert HEURISTIC_ACCEPT == 0.8
-    assert found == pytest.approx(rule(0.8), rel=1e-12)
-    assert rule(0.5) != rule(0.8)
+    assert (found, grad_evals) == (pytest.approx(rule(0.8)[0], rel=1e-12), rule(0.8)[1])
+    assert rule(0.5)[0] != rule(0.8)[0]
 
 
 @pytest.mark.parametrize("name", ["hmc", "nuts", "mala", "chees"])
@@ -345,7 +346,7 @@ def test_first_warmup_step_uses_the_heuristic_step_size(name, monkeypatch):
     target = Gaussian(torch.zeros(2, dtype=F64), torch.ones(2, dtype=F64))
     sampler = build(name, step_size=1e-3)
     x0 = target.sample(50, generator(21))
-    expected = initial_step_size(sampler, sampler.init(x0, target), target, generator(22))
+    expected = step_size_heuristic(sampler, sampler.init(x0, target), target, generator(22))[0]
     adaptation_cls = type(sampler.adaptation(3, sampler.init(x0, target), target, generator(0)))
     started = adaptation_cls.start
     steps: list = []
@@ -358,6 +359,16 @@ def test_first_warmup_step_uses_the_heuristic_step_size(name, monkeypatch):
     monkeypatch.setattr(adaptation_cls, "start", start)
     genmcmc.sample(target, sampler, x0, 1, num_warmup=3, seed=22, progress=False)
     assert float(steps[0]) == pytest.approx(expected) and expected > 0.1
+
+
+def test_grad_evals_count_the_step_size_heuristics_probes():
+    """``Chains.num_grad_evals`` = the transitions' leapfrog steps + the heuristic's probes
+    (one gradient each for HMC's one-step probe kernel), warm-up included as documented."""
+    target = Gaussian(torch.zeros(2, dtype=F64), torch.ones(2, dtype=F64))
+    sampler = build("hmc", step_size=1e-3, num_steps=5, adapt_mass_matrix=False)
+    chains = genmcmc.sample(target, sampler, target.sample(50, generator(23)), 4, num_warmup=6)
+    probes = chains.num_grad_evals - 5 * 10
+    assert probes == int(probes) and probes >= 2
 
 
 @pytest.mark.parametrize("name", ["mh", "mala", "hmc"])

@@ -18,6 +18,7 @@ from genmcmc.samplers.chains import Chains, Checkpoint, Summary
 from genmcmc.samplers.chees import ChEES
 from genmcmc.samplers.driver import sample
 from genmcmc.samplers.hmc import HMC
+from genmcmc.samplers.initial import uniform_initial_state
 from genmcmc.samplers.mala import MALA
 from genmcmc.samplers.mh import MH
 from genmcmc.samplers.nuts import NUTS
@@ -74,4 +75,5 @@ __all__ = [
     "ExponentialPerturbation",
     "Independence",
     "Mixture",
+    "uniform_initial_state",
 ]

@@ -6,7 +6,7 @@
 - :class:`Welford`: running mean and (diagonal or dense) covariance pooled over chains and
   draws; :func:`regularized_covariance` is Stan's shrinkage of it.
 - :func:`slow_windows`: Stan's windowed warm-up schedule for the metric.
-- :func:`initial_step_size`: Stan's heuristic for the first step size.
+- :func:`step_size_heuristic`: Stan's heuristic for the first step size.
 - :class:`StepSizeAdaptation` (MH's scale) and :class:`WindowAdaptation` (Stan's warm-up of
   ``hmc``, ``nuts``, ``chees`` and ``mala``): the :class:`~genmcmc.samplers.base.Adaptation`
   objects that ``sample()`` drives.
@@ -27,7 +27,7 @@ __all__ = [
     "Welford",
     "slow_windows",
     "regularized_covariance",
-    "initial_step_size",
+    "step_size_heuristic",
     "StepSizeAdaptation",
     "WindowAdaptation",
 ]
@@ -169,8 +169,11 @@ HEURISTIC_ACCEPT = 0.8
 HEURISTIC_MAX_ITERATIONS = 100
 
 
-def initial_step_size(sampler, state, target, generator: torch.Generator) -> float | Tensor:
-    """Stan's heuristic for a first step size, from ``sampler.step_size``.
+def step_size_heuristic(
+    sampler, state, target, generator: torch.Generator
+) -> tuple[float | Tensor, float]:
+    """Stan's heuristic for a first step size, from ``sampler.step_size``, and the score
+    evaluations per chain its probes cost (``Chains.num_grad_evals`` counts them).
 
     ``sampler.heuristic_kernel()`` is the one-step kernel whose acceptance is probed (one
     leapfrog step for HMC-type samplers, one MALA step for MALA). If the acceptance of a step
@@ -186,9 +189,12 @@ def initial_step_size(sampler, state, target, generator: torch.Generator) -> flo
     step = step.expand(x.shape[0]).clone() if per_chain else step.mean()
     direction = None
     active = torch.ones_like(step, dtype=torch.bool)
+    grad_evals = 0.0
     for _ in range(HEURISTIC_MAX_ITERATIONS):
         kernel = sampler.heuristic_kernel().with_adapted(step_size=step)
-        accept = torch.nan_to_num(kernel.step(state, target, generator)[1].accept_prob, nan=0.0)
+        info = kernel.step(state, target, generator)[1]
+        grad_evals += float(torch.as_tensor(kernel.num_grad_evals(info)).double().mean())
+        accept = torch.nan_to_num(info.accept_prob, nan=0.0)
         up = (accept if per_chain else accept.mean()) > HEURISTIC_ACCEPT
         if direction is None:
             direction = up
@@ -200,7 +206,7 @@ def initial_step_size(sampler, state, target, generator: torch.Generator) -> flo
         if not bool(((step > 1e-10) & (step < 1e7)).all()):
             break
     step = step.clamp(1e-10, 1e7)
-    return step if per_chain else float(step)
+    return (step if per_chain else float(step)), grad_evals
 
 
 class StepSizeAdaptation:
@@ -239,8 +245,9 @@ class WindowAdaptation:
         self.target, self.generator = target, generator
         self.adapt_step_size = sampler.adapt_step_size
         self.initial_step = sampler.step_size
+        self.num_grad_evals = 0.0  # per chain, spent by the step-size heuristic's probes
         if self.adapt_step_size:
-            self.initial_step = initial_step_size(sampler, state, target, generator)
+            self.initial_step = self.heuristic(sampler, state)
         self.dual = DualAveraging(
             self.initial_step, sampler.target_accept, x, sampler.per_chain_step_size
         )
@@ -248,6 +255,11 @@ class WindowAdaptation:
         self.dense = sampler.metric == "dense"
         self.welford = Welford(x, self.dense)
         self.iteration = 0
+
+    def heuristic(self, sampler, state) -> float | Tensor:
+        step, grad_evals = step_size_heuristic(sampler, state, self.target, self.generator)
+        self.num_grad_evals += grad_evals
+        return step
 
     def start(self, sampler):
         """The sampler of the first warm-up step: it starts at the heuristic's step size."""
@@ -276,7 +288,7 @@ class WindowAdaptation:
         sampler = sampler.with_adapted(inverse_mass_matrix=inverse_mass)
         self.welford = Welford(state.position, self.dense)
         if self.adapt_step_size:
-            step = initial_step_size(sampler, state, self.target, self.generator)
+            step = self.heuristic(sampler, state)
             self.dual.restart(step)
             sampler = sampler.with_adapted(step_size=step)
         return sampler

@@ -38,9 +38,9 @@ class Chains:
         sampler: the sampler as it ran after warm-up, adapted parameters frozen.
         num_warmup, thin: as passed to ``sample()``.
         wall_time: seconds spent in the sampling loop (warm-up included).
-        num_grad_evals: score evaluations per chain, warm-up included.
-        num_grad_evals: score evaluations per chain, warm-up included (for ``nuts`` and
-            jittered trajectories, the mean over chains of the leapfrog steps each took).
+        num_grad_evals: score evaluations per chain, warm-up included (its step-size
+            heuristic's probes too; for ``nuts`` and jittered trajectories, the mean over
+            chains of the leapfrog steps each took).
         num_steps: transitions per chain, warm-up included.
         state: the sampler State of every chain after the last step.
         generator_state: the random stream after the last step.

@@ -143,6 +143,7 @@ def sample(
         torch.cuda.synchronize(x.device)
     if isinstance(grad_evals, Tensor):  # per-chain counts: their mean
         grad_evals = float(grad_evals.double().mean())
+    grad_evals += getattr(adaptation, "num_grad_evals", 0)  # the step-size heuristic's probes
     return Chains(
         samples=samples[:num_draws] if store else None,
         info={key: value[:num_draws] for key, value in info_store.items()},
