@@ -18,5 +18,5 @@ defaults:
 seed: 0
 ckpt_path: null          # resume: path of a checkpoint written by a previous run (e.g. .../last.ckpt)
 output_dir: ${hydra:runtime.output_dir}
-num_grid_samples: 64     # samples drawn at the end of training (grid + quality metric)
+num_grid_samples: 64     # samples drawn at the end of training (grid + quality metric); 0: none
 validate_at_end: true    # run the validation loop once more on the final (EMA) weights

@@ -30,6 +30,7 @@ from genmcmc.data import DigitsDataModule
 from genmcmc.io import atomic_save, atomic_write
 from genmcmc.models.base import SAMPLER_GROUPS, GenerativeModel, SampleRequests, sampler_names
 from genmcmc.optim.base import LangevinOptimizer
+from genmcmc.validation import check_count
 from genmcmc.viz import plot_samples
 
 log = logging.getLogger(__name__)
@@ -350,8 +351,10 @@ def _fit_stops_after_this_epoch(trainer) -> bool:
 
 def train(cfg: DictConfig) -> dict[str, float]:
     """Fit ``cfg.model`` on ``cfg.data`` (a config composed from ``configs/train.yaml``) into
-    ``cfg.output_dir``: checkpoints, logs, samples and ``metrics.json``, whose final metrics it
-    returns. The model is then ``load_checkpoint(output_dir/checkpoints/last.ckpt)``."""
+    ``cfg.output_dir``: checkpoints, logs, ``num_grid_samples`` samples (none for 0) and
+    ``metrics.json``, whose final metrics it returns. The model is then
+    ``load_checkpoint(output_dir/checkpoints/last.ckpt)``."""
+    num_grid_samples = check_count("num_grid_samples", cfg.num_grid_samples, minimum=0)
     L.seed_everything(cfg.seed, workers=True)
     out_dir = Path(cfg.output_dir)
     datamodule = instantiate(cfg.data)
@@ -375,11 +378,12 @@ def train(cfg: DictConfig) -> dict[str, float]:
         for results in trainer.validate(model, datamodule=datamodule, verbose=False):
             final.update({k: float(v) for k, v in results.items()})
     if trainer.is_global_zero:
-        generator = torch.Generator(device=model.device).manual_seed(cfg.seed)
-        samples = model.sample(cfg.num_grid_samples, generator=generator)
-        data_range = model.run_config["data_info"]["data_range"]
-        write_samples(samples, out_dir, data_range, title=f"{type(model).__name__} samples")
-        final.update(sample_quality(samples, datamodule, seed=cfg.seed))
+        if num_grid_samples:
+            generator = torch.Generator(device=model.device).manual_seed(cfg.seed)
+            samples = model.sample(num_grid_samples, generator=generator)
+            data_range = model.run_config["data_info"]["data_range"]
+            write_samples(samples, out_dir, data_range, title=f"{type(model).__name__} samples")
+            final.update(sample_quality(samples, datamodule, seed=cfg.seed))
         write_json(final, out_dir / "metrics.json")
         log.info("metrics: %s", final)
         log.info("wrote checkpoints/, samples.png, samples.pt, metrics.json to %s", out_dir)

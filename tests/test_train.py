@@ -228,6 +228,21 @@ def test_every_experiment_takes_every_sampler_of_its_group_or_names_the_conflict
     assert conflicts.keys() == expected
 
 
+def test_num_grid_samples_zero_skips_the_final_samples(tmp_path, monkeypatch):
+    """0 draws nothing at the end (notebooks that sample on their own); a negative count is
+    an error before any training."""
+    from genmcmc.models.ddpm import DDPM
+
+    drawn = []
+    monkeypatch.setattr(DDPM, "sample", lambda self, n, **kw: drawn.append(n))
+    cfg = compose_train(TOY + ["trainer.max_epochs=1", "num_grid_samples=0"], tmp_path)
+    final = train_script.train(cfg)
+    assert drawn == [] and "mmd" not in final and (tmp_path / "metrics.json").is_file()
+    assert not (tmp_path / "samples.png").exists()
+    with pytest.raises(ValueError, match="num_grid_samples must be an int >= 0; got -1"):
+        train_script.train(compose_train(TOY + ["num_grid_samples=-1"], tmp_path / "bad"))
+
+
 def test_degenerate_samples_get_a_nan_metric_not_an_error(caplog):
     from genmcmc.data import ToyDataModule
     from genmcmc.runs import sample_quality
