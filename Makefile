@@ -5,7 +5,7 @@ DEPS := torch, torchvision, lightning, hydra, sklearn, matplotlib, tqdm
 HAVE_PKG := $(PYTHON) -c "import importlib.metadata as m; m.version('genmcmc'); import $(DEPS)"
 HAVE_DEV := $(PYTHON) -c "import importlib.metadata as m; m.version('genmcmc'); import $(DEPS), pytest, arviz"
 
-.PHONY: install install-dev install-bench demo demo-mcmc demo-render test test-all lint bench bench-peers
+.PHONY: install install-dev install-bench install-notebooks demo demo-mcmc demo-render test test-all lint notebooks bench bench-peers
 
 install:
 	@$(HAVE_PKG) 2>/dev/null || $(PYTHON) -m pip install -e .
@@ -16,6 +16,10 @@ install-dev:
 # The peers of the side-by-side benchmarks (JAX, BlackJAX, NumPyro, Pyro): the [bench] extra.
 install-bench: install
 	@$(PYTHON) -c "import jax, blackjax, numpyro, optax, pyro" 2>/dev/null || $(PYTHON) -m pip install -e ".[bench]"
+
+# jupytext, nbclient and a Jupyter kernel: the [notebooks] extra.
+install-notebooks: install
+	@$(PYTHON) -c "import jupytext, nbclient, ipykernel" 2>/dev/null || $(PYTHON) -m pip install -e ".[notebooks]"
 
 DEMO := outputs/demo
 
@@ -38,8 +42,13 @@ demo-render: install
 test: install-dev
 	$(PYTHON) -m pytest -q
 
-test-all: install-dev
+test-all: install-dev install-notebooks
 	$(PYTHON) -m pytest -q -m "slow or not slow"
+
+# Regenerate notebooks/NN_name.ipynb from their percent sources and execute them (figures to
+# docs/img/); NAMES="02_mcmc 03_rendering" builds some.
+notebooks: install-notebooks
+	$(PYTHON) notebooks/build.py $(NAMES)
 
 lint: install-dev
 	$(PYTHON) -m ruff check .

@@ -1,73 +1,66 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
 # %% [markdown]
-# # The SGLD family: three demonstrations
+# # Optimization and sampling: SGD, SGLD and the posterior
 #
-# `genmcmc.optim` turns SGD-style training into posterior sampling. Three checks, each with
-# a measured number and a figure:
+# The course's optimization part: Langevin dynamics with a mini-batch gradient is an optimizer
+# that samples (Welling & Teh 2011, [ICML](https://www.stats.ox.ac.uk/~teh/research/compstats/WelTeh2011a.pdf)).
+# `genmcmc.optim` makes SGLD (and pSGLD, SGHMC) drop-in `torch.optim` optimizers. Three
+# checks, each with a measured number and a figure:
 #
 # a. Welling & Teh (2011)'s mixture posterior: SGLD (minibatch 1, polynomial decay
 #    γ = 0.55) against the exact grid posterior, by total-variation distance;
 # b. SGD against SGLD on a 1-D loss with a wide global basin and narrow local minima: the
 #    fraction of runs that end in the global basin;
-# c. Bayesian logistic regression on scikit-learn's breast-cancer data: an SGLD ensemble
-#    (`PosteriorSamples.predict`) against the SGD MAP estimate: accuracy, NLL, ECE.
+# c. MAP against the posterior in Bayesian logistic regression on scikit-learn's
+#    breast-cancer data: an SGLD ensemble (`PosteriorSamples.predict`) against the SGD MAP
+#    estimate, both against an HMC reference posterior: accuracy, NLL, ECE.
 #
-# Run as a script from the repository root (percent format; also opens as a notebook):
-#
-#     python notebooks/sgld_demos.py            # full run, <= 3 min on 2 cores; docs/img/
-#     python notebooks/sgld_demos.py --quick    # <= 30 s; figures to outputs/notebooks/
-#
-# The numbers are quoted in docs/optim.md.
+# `make notebooks` regenerates and executes every notebook (this one ≤ 3 min on 2 cores);
+# `python notebooks/04_optimization.py` runs it as a plain script; `GENMCMC_QUICK=1` gives
+# the smoke run of the slow test tier. The numbers are quoted in docs/optim.md.
 
 # %%
-from __future__ import annotations
-
-import argparse
 import math
-import sys
+import os
 import time
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from sklearn.datasets import load_breast_cancer
+from sklearn.model_selection import train_test_split
+from sklearn.preprocessing import StandardScaler
+from torch import Tensor, nn
+from torch.nn.functional import binary_cross_entropy_with_logits
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from sklearn.datasets import load_breast_cancer  # noqa: E402
-from sklearn.model_selection import train_test_split  # noqa: E402
-from sklearn.preprocessing import StandardScaler  # noqa: E402
-from torch import Tensor, nn  # noqa: E402
-from torch.nn.functional import binary_cross_entropy_with_logits  # noqa: E402
+import genmcmc
+from genmcmc.optim import SGLD, PolynomialDecay, PosteriorSamples
+from genmcmc.samplers import build
 
-import genmcmc  # noqa: E402
-from genmcmc.optim import SGLD, PolynomialDecay, PosteriorSamples  # noqa: E402
-from genmcmc.samplers import build  # noqa: E402
-
-try:
-    ROOT = Path(__file__).resolve().parents[1]
-except NameError:  # inside Jupyter, started in notebooks/
-    ROOT = Path.cwd().parent
-parser = argparse.ArgumentParser(description="SGLD demonstrations")
-parser.add_argument("--quick", action="store_true", help="smoke run (<= 30 s)")
-parser.add_argument(
-    "--img-dir", help="figure folder (default docs/img; --quick: outputs/notebooks)"
-)
-args, _ = parser.parse_known_args(sys.argv[1:] if __name__ == "__main__" else [])
-QUICK = args.quick
-IMG = Path(args.img_dir) if args.img_dir else ROOT / ("outputs/notebooks" if QUICK else "docs/img")
-IMG.mkdir(parents=True, exist_ok=True)
+QUICK = os.environ.get("GENMCMC_QUICK") == "1"  # smoke run (slow test tier): tiny sizes
+FIGURES = Path(os.environ.get("GENMCMC_FIGURES", "figures"))  # make notebooks: docs/img
+FIGURES.mkdir(parents=True, exist_ok=True)
+plt.rcParams["figure.dpi"] = 80  # inline figures too: keeps the executed notebook small
 # The tensors here are tiny: one thread avoids the oversubscription that intra-op threads
 # suffer on a shared 2-core machine (it made each step ~20x slower there).
 torch.set_num_threads(1)
 BEGAN = time.perf_counter()
-print(f"torch {torch.__version__}, quick={QUICK}, figures to {IMG}")
+print(f"torch {torch.__version__}, quick={QUICK}, figures to {FIGURES}")
 
 
 def save(fig: plt.Figure, name: str) -> None:
-    path = IMG / name
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    print(f"wrote {path}")
+    fig.savefig(FIGURES / name, dpi=80, bbox_inches="tight")
+    plt.show()
 
 
 # %% [markdown]
