@@ -13,9 +13,10 @@ install:
 install-dev:
 	@$(HAVE_DEV) 2>/dev/null && $(PYTHON) -m ruff --version >/dev/null 2>&1 || $(PYTHON) -m pip install -e ".[dev]"
 
-# The peers of the side-by-side benchmarks (JAX, BlackJAX, NumPyro, Pyro): the [bench] extra.
+# The peers of the side-by-side benchmarks (JAX, BlackJAX, NumPyro, Pyro, diffusers, TorchEBM):
+# the [bench] extra.
 install-bench: install
-	@$(PYTHON) -c "import jax, blackjax, numpyro, optax, pyro" 2>/dev/null || $(PYTHON) -m pip install -e ".[bench]"
+	@$(PYTHON) -c "import jax, blackjax, numpyro, optax, pyro, diffusers, torchebm" 2>/dev/null || $(PYTHON) -m pip install -e ".[bench]"
 
 # jupytext, nbclient and a Jupyter kernel: the [notebooks] extra.
 install-notebooks: install
@@ -57,6 +58,7 @@ bench: install bench-peers
 	$(PYTHON) benchmarks/samplers.py
 	$(PYTHON) benchmarks/optim.py
 	$(PYTHON) benchmarks/generative.py
+	$(PYTHON) benchmarks/loops.py
 	$(PYTHON) benchmarks/render.py
 
 # NUTS / ChEES / HMC / MALA against NumPyro, BlackJAX and Pyro (about 30 minutes on 2 cores).

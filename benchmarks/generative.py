@@ -34,10 +34,11 @@ Every model is trained by ``train.train(cfg)`` of ``train.py`` on a config compo
    net when it is installed. Exact test NLL and KL(data ‖ model) of each model's density
    (``metrics.exact_2d``), MMD of 2000 samples, the eight-gaussians mode coverage, training
    and sampling wall time, net evaluations per training step and per sample.
-6. ``--only digits2`` (block ``digits2``): DDPM (the default run), NCSN (``ncsn_digits``), the
-   VE score SDE (``sde_digits``) and the EBM (``ebm_digits``) trained for the same 1500 steps
-   on the digits; the digits Fréchet distance (N = 1437, 3 seeds where a sampler is cheap)
-   and the time and network evaluations per image of each one's samplers (``digits2_samplers``).
+6. ``--only digits2`` (block ``digits2``): every family on the digits trained for the default
+   run's 1500 steps: DDPM (the default run), VDM, VAE, HVAE, NCSN (``ncsn_digits``), the VE
+   score SDE (``sde_digits``) and the EBM (``ebm_digits``); test bits/dim of those with a
+   bound, the digits Fréchet distance (N = 1437, 3 seeds where a sampler is cheap) and the
+   time and network evaluations per image of each one's samplers (``digits2_samplers``).
 
 Sample grids go to ``docs/img/ddpm_digits_samplers.png`` and ``docs/img/ddpm_toys.png``
 (``--quick``: into the work dir), the toys2 scatter plots to ``docs/img/ebm_score_toys.png``
@@ -273,7 +274,7 @@ class NetCounter:
 
 def draw(model, sampler, num: int, seed: int) -> tuple[Tensor, dict]:
     model.sampler = sampler
-    counter = NetCounter(model.net)
+    counter = NetCounter(model.net if hasattr(model, "net") else model.decoder)
     generator = torch.Generator().manual_seed(seed)
     with Section("sample") as section:
         x = model.sample(num, generator=generator)
@@ -329,10 +330,10 @@ def ddpm_digits(cfg, overrides: list[str]) -> dict:
     }
 
 
-def ddpm_test_bound(cfg, overrides: list[str]) -> dict:
+def ddpm_test_bound(cfg, overrides: list[str], name: str = "ddpm_digits") -> dict:
     """Test-split bits/dim of DDPM's variational bound: ``bound_repeats`` independent
     estimates with ``bound_timesteps`` importance-sampled steps per datum."""
-    model = checkpoint(cfg, "ddpm_digits")
+    model = checkpoint(cfg, name)
     x = test_split(overrides)
     values = []
     with Section("ddpm bound") as section:
@@ -376,8 +377,8 @@ def latent_bpd(cfg, name: str, overrides: list[str]) -> dict:
     return {"elbo_bpd": bpd(elbo), "iwae_bpd": bpd(iwae), **section.record()}
 
 
-def vdm_bpd(cfg, overrides: list[str]) -> dict:
-    model = checkpoint(cfg, "vdm_digits")
+def vdm_bpd(cfg, overrides: list[str], name: str = "vdm_digits") -> dict:
+    model = checkpoint(cfg, name)
     x = test_split(overrides)
     values = []
     with Section("vdm bound") as section, torch.no_grad():
@@ -1278,8 +1279,15 @@ def toys2_report(meta: dict, res: dict, rendered_again: bool = False) -> str:
 # --- digits2: issue 11's score models and EBM on the digits, against DDPM at the same budget ---
 
 DIGITS2_STEPS = 1500  # training steps of every model: the default run's 125 epochs × 12 batches
+LATENT = ["model.likelihood=gaussian", "data.dequantize=true"]  # a density: bits/dim
 DIGITS2_RUNS = {  # name: (label, overrides of configs/train.yaml)
     "ddpm": ("DDPM (`python train.py`)", []),
+    "vdm": ("VDM (`experiment=vdm_digits`)", ["experiment=vdm_digits"]),
+    "vae": ("VAE (`experiment=vae_digits`, Gaussian decoder)", ["experiment=vae_digits", *LATENT]),
+    "hvae": (
+        "HVAE (`experiment=hvae_digits`, Gaussian decoder)",
+        ["experiment=hvae_digits", *LATENT],
+    ),
     "ncsn": ("NCSN (`experiment=ncsn_digits`)", ["experiment=ncsn_digits"]),
     "sde": ("score SDE, VE (`experiment=sde_digits`)", ["experiment=sde_digits"]),
     "ebm": ("EBM (`experiment=ebm_digits`)", ["experiment=ebm_digits"]),
@@ -1292,6 +1300,15 @@ def digits2_samplers(cfg) -> list[tuple[str, str, str, list[str] | None, int]]:
     pc = ["diffusion_sampler.num_steps=20"] if cfg.quick else []
     return [
         ("ddpm", "ddim50", "`DDIM(50, eta=0)`", ["diffusion_sampler=ddim"], seeds),
+        (
+            "vdm",
+            "ddim100",
+            "`DDIM(100, eta=0)`",
+            ["diffusion_sampler=ddim", "diffusion_sampler.num_steps=100"],
+            seeds,
+        ),
+        ("vae", "prior", "decoder mean at z ~ N(0, I)", None, seeds),
+        ("hvae", "prior", "decoder mean at z ~ p(z)", None, seeds),
         ("ncsn", "al_T5", "annealed Langevin, 24 levels × 5 steps (the experiment's)", None, seeds),
         (
             "ncsn",
@@ -1314,11 +1331,17 @@ def digits2_samplers(cfg) -> list[tuple[str, str, str, list[str] | None, int]]:
 
 
 def digits2(cfg) -> dict:
-    """Train the four runs for ``DIGITS2_STEPS`` steps; FD and time per image of each sampler."""
+    """Train every run for ``DIGITS2_STEPS`` steps; test bits/dim where a model has a bound,
+    FD and time per image of each sampler."""
     budget = [f"trainer.max_epochs={2 if cfg.quick else DIGITS2_STEPS // 12}"]
     budget += ["trainer.check_val_every_n_epoch=1"] if cfg.quick else []
     plan = {k: [*over, *budget] for k, (_, over) in DIGITS2_RUNS.items()}
     res: dict = {"train": {k: train_run(cfg, f"digits2_{k}", v) for k, v in plan.items()}}
+    res["bpd"] = {
+        "ddpm": ddpm_test_bound(cfg, plan["ddpm"], "digits2_ddpm"),
+        "vdm": vdm_bpd(cfg, plan["vdm"], "digits2_vdm"),
+        **{k: latent_bpd(cfg, f"digits2_{k}", plan[k]) for k in ("vae", "hvae")},
+    }
     n = cfg.num_fd_samples
     train_images = load_digits("train")[0].float() / 16
     res["floor"] = metrics.digits_frechet_distance(train_images[:n])
@@ -1359,7 +1382,7 @@ def digits2(cfg) -> dict:
 def digits2_report(meta: dict, res: dict, rendered_again: bool = False) -> str:
     cfg = SimpleNamespace(**meta)
     lines = [
-        "## Issue 11: NCSN, score SDE and EBM on the digits against DDPM at the same budget",
+        "## Every model family on the digits at the default run's budget (issues 11 and 12)",
         "",
         f"- date: {cfg.date}",
         f"- command: `{cfg.command}`",
@@ -1379,20 +1402,32 @@ def digits2_report(meta: dict, res: dict, rendered_again: bool = False) -> str:
         lines += ["**Quick smoke run: tiny settings, not for comparison.**", ""]
     lines += [
         "Every model is trained by `train.train` for the same number of Adam steps (batch 128, "
-        "125 epochs of 12 batches = 1500 steps: the default run's budget; the EBM's "
-        "experiment trains 100 epochs and is given 125 here), EMA 0.995 except the EBM (no "
-        "EMA), then sampled from its `last.ckpt`. One training step costs different work: "
-        "DDPM, NCSN and the score SDE one network evaluation per datum (plus its backward), "
-        "the EBM 40 ULA steps of its conv energy plus the loss.",
+        "125 epochs of 12 batches = 1500 steps: the default run's budget; the experiments' "
+        "own epochs are overridden), with its experiment's EMA (0.995; VAE and HVAE 0.99; "
+        "none for the EBM), then sampled from its `last.ckpt`. One training step costs "
+        "different work: DDPM, VDM, NCSN and the score SDE one network evaluation per datum "
+        "(plus its backward), the VAEs one encoder and decoder pass, the EBM 40 ULA steps of "
+        "its conv energy plus the loss. *test bpd*: bits/dim on the test split of a bound on "
+        "the 17 grey levels' −log₂ P — DDPM's variational bound with the discretized decoder, "
+        "the VDM's continuous-time bound with its discrete decoder, the VAEs' IWAE (k = "
+        f"{cfg.iwae_k}) and ELBO bounds of a Gaussian decoder on dequantised digits, as in "
+        "the generative block; uniform levels: log₂ 17 = 4.087.",
         "",
-        "| model | fit s | s/step | final val/loss |",
-        "|---|---|---|---|",
+        "| model | fit s | s/step | final val/loss | test bpd |",
+        "|---|---|---|---|---|",
     ]
     for run, (label, _) in DIGITS2_RUNS.items():
-        rec = res["train"][run]
+        rec, bpd = res["train"][run], res.get("bpd", {}).get(run)
         val = rec.get("metrics", {}).get("val/loss")
+        if bpd is None:
+            bpd_cell = "—"
+        elif "iwae_bpd" in bpd:
+            bpd_cell = f"{bpd['iwae_bpd']:.3f} (IWAE), {bpd['elbo_bpd']:.3f} (ELBO)"
+        else:
+            bpd_cell = f"{bpd['mean']:.3f} ± {bpd['se']:.3f}"
         lines.append(
-            f"| {label} | {rec['fit_s']:.1f} | {rec['fit_s'] / rec['steps']:.3f} | {fmt(val, 4)} |"
+            f"| {label} | {rec['fit_s']:.1f} | {rec['fit_s'] / rec['steps']:.3f} | "
+            f"{fmt(val, 4)} | {bpd_cell} |"
         )
     lines += [
         "",

@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from genmcmc.models.diffusion_samplers import DATA_END, DDIM, Ancestral
 from genmcmc.models.nets import MLP
-from genmcmc.models.vdm import VDM, LogSNRSchedule, MonotoneNet
+from genmcmc.models.vdm import VDM, LogSNRSchedule, MonotoneNet, default_gamma_min
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "model"
 M = torch.tensor([0.5, -1.0])  # the Gaussian data N(M, diag S²) of the closed-form checks
@@ -220,6 +220,25 @@ def test_discrete_decoder_in_bits_per_dim():
     with pytest.raises(ValueError, match="grid"):
         model.evaluate(x * 1.5)
 
+
+
+def test_default_gamma_min_puts_the_decoder_noise_at_a_sixth_of_a_level():
+    """gamma_min=None: σ₀/α₀ = exp(γ₀/2) is a sixth of a grey level, the paper's −13.3 on
+    8-bit data; on the digits' 17 levels −7.74, where the discrete decoder still costs
+    < 0.02 bits/dim (−13.3 there spends the bound on noise 16× finer than that, which made
+    the VDM worse than uniform after 600 steps); −13.3 for continuous data."""
+    paper = VDM((2,), LinearEps, num_levels=256, data_range=(-1.0, 1.0))
+    assert abs(paper.gamma_min + 13.3) < 0.05
+    digits = VDM((2,), LinearEps, num_levels=17, data_range=(-1.0, 1.0))
+    assert math.isclose(math.exp(digits.gamma_min / 2), 0.125 / 6)
+    assert digits.schedule.endpoints()[0].item() == pytest.approx(digits.gamma_min)
+    assert math.isclose(default_gamma_min(17, (0.0, 1.0)), 2 * math.log(1 / 96))
+    assert VDM((2,), LinearEps, data_range=None).gamma_min == -13.3
+    assert VDM((2,), LinearEps, num_levels=17, gamma_min=-10.0).gamma_min == -10.0
+    levels = torch.randint(0, 17, (4096, 2), generator=torch.Generator().manual_seed(0))
+    torch.manual_seed(0)
+    recon = digits.evaluate(-1 + 2 * levels / 16)["recon"].item()
+    assert 0.001 < recon < 0.02
 
 class LinearEps(nn.Module):
     """A small trainable ε̂ net ``Linear([z, τ])`` for gradient checks."""

@@ -13,7 +13,7 @@ net:
   time_scale: 1000.0  # the net sees τ = (γ − gamma_min)/(gamma_max − gamma_min) ∈ [0, 1]
 lr: 1.0e-3
 noise_schedule: fixed  # or learned (monotone network, paper App. H)
-gamma_min: -13.3
+gamma_min: null  # null: 2 ln(bin / 6), a sixth of a grey level (-7.74 on 17); -13.3 if continuous
 gamma_max: 5.0
 num_levels: null  # default only: train.py passes the data's; null = Gaussian decoder
 data_range: [-1.0, 1.0]  # default only: train.py passes the data's

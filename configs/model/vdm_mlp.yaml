@@ -9,7 +9,7 @@ net:
   time_scale: 1000.0  # the net sees τ = (γ − gamma_min)/(gamma_max − gamma_min) ∈ [0, 1]
 lr: 1.0e-3
 noise_schedule: fixed  # or learned (monotone network, paper App. H)
-gamma_min: -13.3
+gamma_min: null  # null: 2 ln(bin / 6), a sixth of a grey level (-7.74 on 17); -13.3 if continuous
 gamma_max: 5.0
 num_levels: null  # continuous data: Gaussian decoder (train.py passes the data's)
 data_range: null  # unbounded toys: no clipping of x̂0 (train.py passes the data's)

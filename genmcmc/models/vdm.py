@@ -30,12 +30,32 @@ from genmcmc.models.base import GenerativeModel, OptimizerFactory, check_levels_
 from genmcmc.models.diffusion_samplers import DATA_END, Ancestral, DiffusionSampler
 from genmcmc.validation import check_bool, check_choice, check_count, check_number
 
-__all__ = ["VDM", "MonotoneNet", "LogSNRSchedule"]
+__all__ = ["VDM", "MonotoneNet", "LogSNRSchedule", "default_gamma_min"]
 
 NetFactory = Callable[..., nn.Module]
 SCHEDULES = ("fixed", "learned")
 GRID_TOLERANCE = 1e-3  # max distance (in grey levels) of the data from the level grid
 LOG_2PI = math.log(2 * math.pi)
+# γ(0) for continuous data: the −13.3 of Kingma et al.'s experiments (γ_max = 5 likewise).
+GAMMA_MIN_CONTINUOUS = -13.3
+# With K grey levels, γ(0) puts the decoder's noise σ_0/α_0 = exp(γ_0/2) at a sixth of a level:
+# γ_0 = 2 ln(bin / 6), bin = (high − low)/(K − 1). On 8-bit data in [-1, 1] this is the paper's
+# −13.3; on the digits' 17 levels −7.74. Below a sixth of a level the discrete decoder is
+# already exact (its term ~0.01 bits/dim) and the bound only pays for denoising noise far
+# finer than the grid (measured: 6.95 against 3.05 bits/dim after 300 steps, docs/vdm.md).
+DECODER_NOISE_PER_LEVEL = 1 / 6
+
+
+def default_gamma_min(
+    num_levels: int | None, data_range: Sequence[float] | None = (-1.0, 1.0)
+) -> float:
+    """γ(0) for data on ``num_levels`` grey levels spanning ``data_range``:
+    ``2 ln(DECODER_NOISE_PER_LEVEL · (high − low)/(K − 1))``; ``GAMMA_MIN_CONTINUOUS`` (−13.3)
+    for continuous data (``num_levels=None``)."""
+    if num_levels is None:
+        return GAMMA_MIN_CONTINUOUS
+    low, high = data_range
+    return 2 * math.log(DECODER_NOISE_PER_LEVEL * (high - low) / (num_levels - 1))
 
 
 class MonotoneNet(nn.Module):
@@ -135,7 +155,9 @@ class VDM(GenerativeModel):
         optimizer, lr: as :class:`~genmcmc.models.base.GenerativeModel`.
         noise_schedule: ``"fixed"`` (linear γ from ``gamma_min`` to ``gamma_max``) or
             ``"learned"`` (:class:`LogSNRSchedule` with a :class:`MonotoneNet`).
-        gamma_min, gamma_max: γ(0) and γ(1) (paper: −13.3 and 5.0); initial values if learned.
+        gamma_min, gamma_max: γ(0) and γ(1), initial values if learned (paper: −13.3 and 5.0).
+            ``gamma_min=None``: :func:`default_gamma_min` (−13.3 for continuous and 8-bit
+            data, −7.74 for the digits' 17 levels).
         num_levels: grey levels K of the data: x must lie on the grid
             ``low + (high − low) k / (K − 1)``; None for continuous data (Gaussian decoder).
         data_range: ``(low, high)`` of the data, also the ``clip_range`` of the samplers'
@@ -160,7 +182,7 @@ class VDM(GenerativeModel):
         lr: float = 1e-3,
         *,
         noise_schedule: str = "fixed",
-        gamma_min: float = -13.3,
+        gamma_min: float | None = None,
         gamma_max: float = 5.0,
         num_levels: int | None = None,
         data_range: Sequence[float] | None = (-1.0, 1.0),
@@ -172,6 +194,9 @@ class VDM(GenerativeModel):
         if not callable(net):
             raise TypeError(f"net must be a factory net(data_shape=...); got {net!r}")
         check_choice("noise_schedule", noise_schedule, SCHEDULES)
+        num_levels, data_range = check_levels_and_range(num_levels, data_range)
+        if gamma_min is None:
+            gamma_min = default_gamma_min(num_levels, data_range)
         gamma_min = check_number("gamma_min", gamma_min)
         gamma_max = check_number("gamma_max", gamma_max)
         if not gamma_min < gamma_max:
@@ -179,7 +204,6 @@ class VDM(GenerativeModel):
                 f"gamma_min must be < gamma_max; got gamma_min={gamma_min!r}, "
                 f"gamma_max={gamma_max!r}"
             )
-        num_levels, data_range = check_levels_and_range(num_levels, data_range)
         check_bool("antithetic_time_sampling", antithetic_time_sampling)
         check_bool("minimise_variance", minimise_variance)
         check_count("num_timesteps", num_timesteps)
