@@ -5,7 +5,7 @@ DEPS := torch, torchvision, lightning, hydra, sklearn, matplotlib, tqdm
 HAVE_PKG := $(PYTHON) -c "import importlib.metadata as m; m.version('genmcmc'); import $(DEPS)"
 HAVE_DEV := $(PYTHON) -c "import importlib.metadata as m; m.version('genmcmc'); import $(DEPS), pytest, arviz"
 
-.PHONY: install install-dev install-bench install-notebooks demo demo-mcmc demo-render test test-all lint notebooks bench bench-peers
+.PHONY: install install-dev install-bench install-notebooks demo demo-mcmc demo-render test test-all lint notebooks bench bench-quick bench-peers
 
 install:
 	@$(HAVE_PKG) 2>/dev/null || $(PYTHON) -m pip install -e .
@@ -60,6 +60,16 @@ bench: install bench-peers
 	$(PYTHON) benchmarks/generative.py
 	$(PYTHON) benchmarks/loops.py
 	$(PYTHON) benchmarks/render.py
+
+# Every benchmark's smoke run (tiny settings, prints only, RESULTS.md untouched; ~10 minutes):
+# checks that `make bench` (hours) will run here.
+bench-quick: install-bench
+	$(PYTHON) benchmarks/samplers.py --quick
+	$(PYTHON) benchmarks/samplers.py --peers --quick
+	$(PYTHON) benchmarks/optim.py --quick
+	$(PYTHON) benchmarks/generative.py --quick --work-dir /tmp/genmcmc_bench_quick
+	$(PYTHON) benchmarks/loops.py --quick --work-dir /tmp/genmcmc_bench_quick/loops
+	$(PYTHON) benchmarks/render.py --quick
 
 # NUTS / ChEES / HMC / MALA against NumPyro, BlackJAX and Pyro (about 30 minutes on 2 cores).
 bench-peers: install-bench

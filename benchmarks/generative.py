@@ -1425,8 +1425,9 @@ def digits2_report(meta: dict, res: dict, rendered_again: bool = False) -> str:
             bpd_cell = f"{bpd['iwae_bpd']:.3f} (IWAE), {bpd['elbo_bpd']:.3f} (ELBO)"
         else:
             bpd_cell = f"{bpd['mean']:.3f} ± {bpd['se']:.3f}"
+        flag = " **disturbed**" if rec.get("disturbed") else ""
         lines.append(
-            f"| {label} | {rec['fit_s']:.1f} | {rec['fit_s'] / rec['steps']:.3f} | "
+            f"| {label} | {rec['fit_s']:.1f}{flag} | {rec['fit_s'] / rec['steps']:.3f} | "
             f"{fmt(val, 4)} | {bpd_cell} |"
         )
     lines += [

@@ -1,12 +1,15 @@
 """The loops around one network (issue 12): the package's DDPM samplers against diffusers'
 schedulers, and its Lightning training against a bare PyTorch loop, on the CPU.
 
-    python benchmarks/loops.py                  # both parts (~15 min on 2 free cores)
-    python benchmarks/loops.py --only sampling  # or training
+    python benchmarks/loops.py                  # both parts (~30 min on 2 free cores)
+    python benchmarks/loops.py --lightning-run /tmp/genmcmc_bench/digits2_ddpm  # reuse it
+    python benchmarks/loops.py --only sampling --ckpt .../last.ckpt
     python benchmarks/loops.py --quick          # smoke run (~2 min), prints only
 
 1. ``training``: the default run (``python train.py``: DDPM on the digits, 1500 Adam steps,
-   EMA, validation every 10 epochs) through ``genmcmc.runs.train``, against a bare loop with
+   EMA, validation every 10 epochs; the progress bar and model summary off, as in every
+   benchmark run) through ``genmcmc.runs.train`` (or the record of the same run made by
+   ``generative.py --only digits2``, ``--lightning-run``), against a bare loop with
    the identical network, data loader, batch size, optimizer, gradient clipping and EMA
    (``torch.optim.swa_utils.AveragedModel``, as Lightning's ``EMAWeightAveraging``), trained
    for the same wall time as the whole default run. Training images/s of both (validation
@@ -44,7 +47,7 @@ from pathlib import Path  # noqa: E402
 
 import lightning as L  # noqa: E402
 import torch  # noqa: E402
-from generative import FitClock, compose_train  # noqa: E402
+from generative import COMMON, FitClock, compose_train  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 from report import ROOT, Section, git_revision, load_cell, loadavg, machine, write_block  # noqa: E402
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn  # noqa: E402
@@ -55,6 +58,7 @@ from genmcmc.models.diffusion_samplers import DDIM, Ancestral  # noqa: E402
 from genmcmc.runs import to_unit_range  # noqa: E402
 
 SEED = 0
+DEFAULT_EPOCHS = 125  # configs/trainer/cpu.yaml: the default run's 1500 steps
 FD_SEEDS = (0, 1, 2)
 SETTINGS = {  # name: (full run, --quick)
     "max_epochs": (None, 2),  # None: the default run's own 125 epochs
@@ -75,10 +79,20 @@ def log(message: str) -> None:
 
 
 def default_run(cfg) -> tuple[dict, object]:
-    """``python train.py`` in-process (``runs.train`` is what it calls) with a ``FitClock``."""
+    """``python train.py`` in-process (``runs.train`` is what it calls) with a ``FitClock``,
+    or the record (``bench.json``) of a run ``generative.py`` made (``--lightning-run``)."""
+    if cfg.lightning_run is not None:
+        record = json.loads((cfg.lightning_run / "bench.json").read_text())
+        if record["overrides"] not in ([], [f"trainer.max_epochs={DEFAULT_EPOCHS}"]):
+            raise ValueError(f"{cfg.lightning_run} is not the default run: {record['overrides']}")
+        run_cfg = compose_train([*COMMON, f"output_dir={cfg.lightning_run}"])
+        rec = {**record, "wall_s": record["train_call_s"], "reused": str(cfg.lightning_run)}
+        rec["images_per_s"] = rec["images"] / (rec["fit_s"] - rec["val_s"])
+        log(f"training: reusing the default run in {cfg.lightning_run} ({record['date']})")
+        return rec, run_cfg
     out = Path(cfg.work_dir) / "default_run"
     shutil.rmtree(out, ignore_errors=True)
-    overrides = [f"output_dir={out}", "+callbacks.fit_clock._target_=generative.FitClock"]
+    overrides = [*COMMON, f"output_dir={out}", "+callbacks.fit_clock._target_=generative.FitClock"]
     if cfg.max_epochs is not None:
         overrides += [f"trainer.max_epochs={cfg.max_epochs}", "trainer.check_val_every_n_epoch=1"]
     run_cfg = compose_train(overrides)
@@ -291,6 +305,7 @@ def report(meta: dict, res: dict) -> str:
     if "training" in res:
         tr = res["training"]
         lit, bare = tr["lightning"], tr["bare"]
+        reused = f", run of {lit['date'][:16]} reused" if "reused" in lit else ""
         ratio = lit["images_per_s"] / bare["images_per_s"]
         fd = {k: torch.tensor(tr[f"fd_{k}"]) for k in ("lightning", "bare")}
 
@@ -309,7 +324,7 @@ def report(meta: dict, res: dict) -> str:
             "",
             "| loop | wall s | training s | steps | images/s | FD | load | others |",
             "|---|---|---|---|---|---|---|---|",
-            f"| Lightning (`python train.py`) | {lit['wall_s']:.1f} | "
+            f"| Lightning (`python train.py`{reused}) | {lit['wall_s']:.1f} | "
             f"{lit['fit_s'] - lit['val_s']:.1f} | {lit['steps']} | {lit['images_per_s']:.0f} | "
             f"{fd_cell(fd['lightning'])} | {load_cell(lit)} |",
             f"| bare loop, same wall time | {bare['wall_s']:.1f} | {bare['train_s']:.1f} | "
@@ -357,13 +372,22 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smoke run; prints only")
     parser.add_argument("--only", choices=("training", "sampling"))
     parser.add_argument("--ckpt", type=Path, help="sampling only: a DDPM last.ckpt to sample")
+    parser.add_argument(
+        "--lightning-run",
+        type=Path,
+        help="reuse this default run of generative.py (e.g. WORK/digits2_ddpm) instead of "
+        "training one",
+    )
     parser.add_argument("--work-dir", type=Path, default=Path("/tmp/genmcmc_bench/loops"))
     parser.add_argument("--output", type=Path, default=ROOT / "benchmarks" / "RESULTS.md")
     args = parser.parse_args()
+    if args.quick and args.lightning_run is not None:
+        parser.error("--quick trains its own 2-epoch run; --lightning-run reuses a full one")
     torch.set_num_threads(2)
     cfg = argparse.Namespace(
         quick=args.quick,
         work_dir=args.work_dir,
+        lightning_run=args.lightning_run,
         **{k: v[1] if args.quick else v[0] for k, v in SETTINGS.items()},
     )
     began, command = time.perf_counter(), "python benchmarks/loops.py " + " ".join(sys.argv[1:])
