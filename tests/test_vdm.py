@@ -221,7 +221,6 @@ def test_discrete_decoder_in_bits_per_dim():
         model.evaluate(x * 1.5)
 
 
-
 def test_default_gamma_min_puts_the_decoder_noise_at_a_sixth_of_a_level():
     """gamma_min=None: σ₀/α₀ = exp(γ₀/2) is a sixth of a grey level, the paper's −13.3 on
     8-bit data; on the digits' 17 levels −7.74, where the discrete decoder still costs
@@ -239,6 +238,7 @@ def test_default_gamma_min_puts_the_decoder_noise_at_a_sixth_of_a_level():
     torch.manual_seed(0)
     recon = digits.evaluate(-1 + 2 * levels / 16)["recon"].item()
     assert 0.001 < recon < 0.02
+
 
 class LinearEps(nn.Module):
     """A small trainable ε̂ net ``Linear([z, τ])`` for gradient checks."""
