@@ -471,15 +471,17 @@ def digits_picture(
     import matplotlib.pyplot as plt
     from torchvision.utils import make_grid
 
-    fig, axes = plt.subplots(1, len(grids), figsize=(3.2 * len(grids), 3.6))
-    for ax, (name, images) in zip(axes, grids.items(), strict=True):
+    cols = min(len(grids), 6)
+    rows = -(-len(grids) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.6 * rows + 0.4), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, (name, images) in zip(axes.flat, grids.items(), strict=False):  # spare axes stay off
         grid = make_grid(images, nrow=8, padding=1, pad_value=1.0)[0]
         ax.imshow(grid.numpy(), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
-        title = name if name not in fds else f"{name}\nFD {fds[name]:.1f}"
-        ax.set_title(title, fontsize=10)
-        ax.axis("off")
+        ax.set_title(name if name not in fds else f"{name}\nFD {fds[name]:.1f}", fontsize=10)
     fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -1309,11 +1311,17 @@ def digits2_samplers(cfg) -> list[tuple[str, str, str, list[str] | None, int]]:
         ),
         ("vae", "prior", "decoder mean at z ~ N(0, I)", None, seeds),
         ("hvae", "prior", "decoder mean at z ~ p(z)", None, seeds),
-        ("ncsn", "al_T5", "annealed Langevin, 24 levels × 5 steps (the experiment's)", None, seeds),
         (
             "ncsn",
+            "al_T5",
+            "annealed Langevin, 24 levels × 5 steps, step 1.2e-5",
+            ["sampler.steps_per_level=5", "sampler.step_size=1.2e-5"],
+            seeds,
+        ),
+        (  # explicit: checkpoints trained before T = 20 became the default carry T = 5
+            "ncsn",
             "al_T20",
-            "annealed Langevin, 24 levels × 20 steps, step 5e-6",
+            "annealed Langevin, 24 levels × 20 steps, step 5e-6 (the experiment's)",
             ["sampler.steps_per_level=20", "sampler.step_size=5e-6"],
             1,
         ),

@@ -17,12 +17,12 @@ schedulers, and its Lightning training against a bare PyTorch loop, on the CPU.
    and the digits Fréchet distance (DDIM-50, N = 1437, 3 seeds) of both EMA models.
 2. ``sampling``: from the default run's checkpoint, ``Ancestral()`` (1000 steps) and
    ``DDIM(50)`` against diffusers' ``DDPMScheduler`` / ``DDIMScheduler`` loops driving the
-   same ``model.predict_eps``, from the same generator: best-of-repeats wall time (goal:
-   diffusers' time / ours >= 1.0) and the largest difference between the two samples (the
-   correctness cross-check). diffusers' DDIM takes its previous step as ``t - T // steps``, so
-   both DDIMs run on its ``timestep_spacing="trailing"`` steps 999, 979, …, 19 (the
-   package's own default spacing, diffusers' ``"linspace"``, is not what diffusers' DDIM step
-   assumes).
+   same ``model.predict_eps``, from the same generator: best-of-repeats wall time, the two
+   interleaved (goal: diffusers' time / ours >= 1.0), and the largest difference between the
+   two samples (the correctness cross-check). diffusers' DDIM takes its previous step as
+   ``t - T // steps``, so both DDIMs run on its ``timestep_spacing="trailing"`` steps 999,
+   979, …, 19 (the package's own default spacing, diffusers' ``"linspace"``, is not what
+   diffusers' DDIM step assumes).
 
 Threads: ``torch.set_num_threads(2)``, ``OMP_WAIT_POLICY=PASSIVE`` (see generative.py).
 Only the block between ``<!-- BEGIN loops -->`` and ``<!-- END loops -->`` of the report file
@@ -43,6 +43,7 @@ import platform  # noqa: E402
 import shutil  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import lightning as L  # noqa: E402
@@ -64,7 +65,7 @@ SETTINGS = {  # name: (full run, --quick)
     "max_epochs": (None, 2),  # None: the default run's own 125 epochs
     "num_fd_samples": (1437, 64),
     "batch_sizes": ((64, 1024), (16,)),
-    "repeats": (3, 1),
+    "repeats": (4, 1),  # interleaved: diffusers, package, package, diffusers
     "ancestral_steps": (None, 20),  # None: all 1000; --quick samples a 20-step process
     "ddim_steps": (50, 10),
     "part_steps": (30, 5),
@@ -239,14 +240,16 @@ def package_loop(model, sampler, num: int, seed: int):
     return sampler.sample(model, num, generator=torch.Generator().manual_seed(seed))
 
 
-def timed(repeats: int, fn, *args) -> tuple[float, object]:
-    """Best wall time of ``repeats`` calls ``fn(*args)``, and the last result."""
-    best, out = math.inf, None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn(*args)
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+def timed_pair(repeats: int, first, second) -> tuple[tuple[float, object], tuple[float, object]]:
+    """Best wall time and last result of ``repeats`` calls of each of two thunks, interleaved
+    (ABBA…) so that a slow spell of a shared machine weighs on both alike."""
+    best, out = [math.inf, math.inf], [None, None]
+    for r in range(repeats):
+        for i in (0, 1) if r % 2 == 0 else (1, 0):
+            t0 = time.perf_counter()
+            out[i] = (first, second)[i]()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return (best[0], out[0]), (best[1], out[1])
 
 
 def sampling(cfg, ckpt: Path) -> dict:
@@ -268,10 +271,11 @@ def sampling(cfg, ckpt: Path) -> dict:
         for num in batches:
             log(f"sampling: {name}, batch {num}")
             with Section(name) as section:
-                t_theirs, x_theirs = timed(
-                    cfg.repeats, diffusers_loop, model, theirs, steps, num, SEED, eta
+                (t_theirs, x_theirs), (t_ours, x_ours) = timed_pair(
+                    cfg.repeats,
+                    partial(diffusers_loop, model, theirs, steps, num, SEED, eta),
+                    partial(package_loop, model, ours, num, SEED),
                 )
-                t_ours, x_ours = timed(cfg.repeats, package_loop, model, ours, num, SEED)
             diff = (x_ours - x_theirs).abs()
             res[f"{name}_b{num}"] = {
                 "sampler": name,
@@ -348,7 +352,8 @@ def report(meta: dict, res: dict) -> str:
             "### Sampling: the package's `Ancestral` / `DDIM` against diffusers' schedulers",
             "",
             "Same network call (`model.predict_eps`), same generator and seed; best of "
-            f"{meta['repeats']} runs. *ratio*: diffusers' time / the package's (goal ≥ 1.0). "
+            f"{meta['repeats']} runs of each, interleaved. *ratio*: diffusers' time / the "
+            "package's (goal ≥ 1.0). "
             "*max |Δx|*: the largest difference between the two samples; *off a level*: the "
             "fraction of pixels that differ by more than 1/16 (one grey level in [-1, 1] is "
             "1/8). Both DDIMs run on diffusers' `trailing` steps.",

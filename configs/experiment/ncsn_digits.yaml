@@ -1,8 +1,8 @@
 # @package _global_
 # NCSN with a small UNet on the 8x8 digits in [-1, 1]: 1500 Adam steps, EMA 0.995, sampled
-# by annealed Langevin on the model's 24 levels with NCSNv2's T = 5 steps per level (its
-# CIFAR-10 setting) and the step its technique 4 gives for T = 5. docs/score.md.
-#   python train.py experiment=ncsn_digits sampler.steps_per_level=20 sampler.step_size=5e-6
+# by annealed Langevin on the model's 24 levels, 20 steps per level with the step NCSNv2's
+# technique 4 gives for them (480 network evaluations per sample). docs/score.md.
+#   python train.py experiment=ncsn_digits sampler.steps_per_level=5 sampler.step_size=1.2e-5
 defaults:
   - override /data: digits
   - override /model: score
