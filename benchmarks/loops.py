@@ -3,7 +3,7 @@ schedulers, and its Lightning training against a bare PyTorch loop, on the CPU.
 
     python benchmarks/loops.py                  # both parts (~30 min on 2 free cores)
     python benchmarks/loops.py --lightning-run /tmp/genmcmc_bench/digits2_ddpm  # reuse it
-    python benchmarks/loops.py --only sampling --ckpt .../last.ckpt
+    python benchmarks/loops.py --only sampling --ckpt .../last.ckpt  # keeps the training part
     python benchmarks/loops.py --quick          # smoke run (~2 min), prints only
 
 1. ``training``: the default run (``python train.py``: DDPM on the digits, 1500 Adam steps,
@@ -22,7 +22,8 @@ schedulers, and its Lightning training against a bare PyTorch loop, on the CPU.
    two samples (the correctness cross-check). diffusers' DDIM takes its previous step as
    ``t - T // steps``, so both DDIMs run on its ``timestep_spacing="trailing"`` steps 999,
    979, …, 19 (the package's own default spacing, diffusers' ``"linspace"``, is not what
-   diffusers' DDIM step assumes).
+   diffusers' DDIM step assumes). The same two loops are timed again with the network
+   replaced by zeros: what each loop adds around the network.
 
 Threads: ``torch.set_num_threads(2)``, ``OMP_WAIT_POLICY=PASSIVE`` (see generative.py).
 Only the block between ``<!-- BEGIN loops -->`` and ``<!-- END loops -->`` of the report file
@@ -69,6 +70,7 @@ SETTINGS = {  # name: (full run, --quick)
     "ancestral_steps": (None, 20),  # None: all 1000; --quick samples a 20-step process
     "ddim_steps": (50, 10),
     "part_steps": (30, 5),
+    "loop_repeats": (10, 2),  # the loops alone (network replaced by zeros): ms per call
 }
 
 
@@ -236,6 +238,11 @@ def diffusers_loop(model, scheduler, num_steps: int, num: int, seed: int, eta=No
     return x
 
 
+def zero_eps(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """A network that costs nothing: what is left of a sampler's time is its loop."""
+    return torch.zeros_like(x)
+
+
 def package_loop(model, sampler, num: int, seed: int):
     return sampler.sample(model, num, generator=torch.Generator().manual_seed(seed))
 
@@ -276,6 +283,13 @@ def sampling(cfg, ckpt: Path) -> dict:
                     partial(diffusers_loop, model, theirs, steps, num, SEED, eta),
                     partial(package_loop, model, ours, num, SEED),
                 )
+                model.predict_eps = zero_eps  # the loops alone, without the network
+                (l_theirs, _), (l_ours, _) = timed_pair(
+                    cfg.loop_repeats,
+                    partial(diffusers_loop, model, theirs, steps, num, SEED, eta),
+                    partial(package_loop, model, ours, num, SEED),
+                )
+                del model.predict_eps
             diff = (x_ours - x_theirs).abs()
             res[f"{name}_b{num}"] = {
                 "sampler": name,
@@ -284,6 +298,8 @@ def sampling(cfg, ckpt: Path) -> dict:
                 "ours_s": t_ours,
                 "diffusers_s": t_theirs,
                 "ratio": t_theirs / t_ours,
+                "ours_loop_s": l_ours,
+                "diffusers_loop_s": l_theirs,
                 "max_abs_diff": float(diff.max()),
                 "frac_off_level": float((diff > 1 / 16).float().mean()),
                 **section.record(),
@@ -303,7 +319,8 @@ def report(meta: dict, res: dict) -> str:
         f"lightning {meta['lightning']}, diffusers {meta['diffusers']}, Python "
         f"{meta['python']}, commit {meta['commit']}; {meta['wall_s']:.0f} s in all. *load*: "
         "load average at the start → end of the section; *others*: the mean number of cores "
-        "other processes used during it.",
+        "other processes used during it."
+        + (f" The {meta['kept']} (`--only` keeps it)." if meta.get("kept") else ""),
         "",
     ]
     if "training" in res:
@@ -356,16 +373,20 @@ def report(meta: dict, res: dict) -> str:
             "package's (goal ≥ 1.0). "
             "*max |Δx|*: the largest difference between the two samples; *off a level*: the "
             "fraction of pixels that differ by more than 1/16 (one grey level in [-1, 1] is "
-            "1/8). Both DDIMs run on diffusers' `trailing` steps.",
+            "1/8). Both DDIMs run on diffusers' `trailing` steps. *loop only*: the same two "
+            "loops with the network replaced by zeros (`zero_eps`), best of "
+            f"{meta['loop_repeats']}: the time each loop adds around the network.",
             "",
-            "| sampler | batch | steps | package s | diffusers s | ratio | max abs Δx | "
-            "off a level | load | others |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| sampler | batch | steps | package s | diffusers s | ratio | loop only: package "
+            "ms | diffusers ms | ratio | max abs Δx | off a level | load | others |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in res["sampling"].values():
             lines.append(
                 f"| {r['sampler']} | {r['batch']} | {r['steps']} | {r['ours_s']:.3f} | "
-                f"{r['diffusers_s']:.3f} | {r['ratio']:.2f} | {r['max_abs_diff']:.2e} | "
+                f"{r['diffusers_s']:.3f} | {r['ratio']:.2f} | {1e3 * r['ours_loop_s']:.1f} | "
+                f"{1e3 * r['diffusers_loop_s']:.1f} | "
+                f"{r['diffusers_loop_s'] / r['ours_loop_s']:.2f} | {r['max_abs_diff']:.2e} | "
                 f"{r['frac_off_level']:.4f} | {load_cell(r)} |"
             )
         lines.append("")
@@ -400,6 +421,14 @@ def main() -> None:
 
     res: dict = {}
     ckpt = args.ckpt
+    earlier = args.work_dir / "results.json"
+    kept = None
+    if args.only is not None and not args.quick and earlier.is_file():
+        other = {"training": "sampling", "sampling": "training"}[args.only]
+        previous = json.loads(earlier.read_text())
+        if other in previous:  # the part not run now stays in the report, with its origin
+            res[other] = previous[other]
+            kept = f"{other} from `{previous['meta']['command']}` of {previous['meta']['date']}"
     if args.only in (None, "training"):
         res["training"], ckpt = training(cfg)
     if args.only in (None, "sampling"):
@@ -417,7 +446,8 @@ def main() -> None:
         "commit": git_revision(),
         "wall_s": time.perf_counter() - began,
         "load_end": loadavg(),
-        **{k: getattr(cfg, k) for k in ("num_fd_samples", "repeats", "part_steps")},
+        "kept": kept,
+        **{k: getattr(cfg, k) for k in ("num_fd_samples", "repeats", "part_steps", "loop_repeats")},
     }
     args.work_dir.mkdir(parents=True, exist_ok=True)
     (args.work_dir / "results.json").write_text(json.dumps({"meta": meta, **res}, indent=2))

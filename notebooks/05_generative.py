@@ -306,7 +306,7 @@ plt.show()
 # runs: `experiment=ddpm_digits` (UNet, DDIM-50), `vae_digits` and `hvae_digits` (MLP
 # encoder and decoder, Bernoulli decoder on $[0, 1]$), `vdm_digits` (UNet, ancestral),
 # `ebm_digits` (conv energy, persistent CD with 40 ULA steps at JEM's temperature, 200 steps
-# to sample) and `ncsn_digits` (UNet, annealed Langevin on 24 levels × 5 steps). **These are
+# to sample) and `ncsn_digits` (UNet, annealed Langevin on 24 levels × 20 steps). **These are
 # short runs**: every model gets the same small number of Adam steps (batch 128; an epoch is
 # 12 steps), a tenth to a twentieth of the experiments' own 1200–2400; the long runs are in
 # [`benchmarks/RESULTS.md`](../benchmarks/RESULTS.md). VDM samples with 100 ancestral steps,
@@ -384,7 +384,7 @@ print(f"notebook wall time: {time.perf_counter() - BEGAN:.0f} s")
 # %% [markdown]
 # Equal steps are not equal cost (the *train s* and *sample s* columns): an EBM step runs its
 # 40-step Langevin chain through the energy before the update, and per image NCSN's sampler
-# evaluates the UNet 24 × 5 = 120 times, VDM's 100 times, DDIM 50 times, the VAEs' decoder
+# evaluates the UNet 24 × 20 = 480 times, VDM's 100 times, DDIM 50 times, the VAEs' decoder
 # once. The Fréchet distance is read against its floor at the same N (*÷ floor*).
 
 # %% [markdown]
