@@ -70,6 +70,8 @@ EVENT_IDS = ["event2", "event1x8x8", "scalar"]
 SCORE_FROM_AUTOGRAD = ["ula", "mala", "annealed_tempered", "hmc", "nuts", "chees"]
 # Samplers whose number of steps (and so of random draws) per transition is variable.
 VARIABLE_LENGTH = ["nuts", "chees", "hmc_jitter"]
+# Samplers whose warm-up starts with Stan's step-size heuristic (adaptation.step_size_heuristic).
+HEURISTIC = {"mala", "hmc", "hmc_dense"}
 
 
 def flat(x: torch.Tensor) -> torch.Tensor:
@@ -312,10 +314,13 @@ def test_output_shapes_and_metadata(key, event_shape):
         assert bool((steps >= 1).all())
     elif key == "mh":
         assert chains.num_grad_evals == 0
-    elif key.startswith("hmc"):
-        assert chains.num_grad_evals == 9 * 3  # num_steps leapfrog steps per transition
-    else:
-        assert chains.num_grad_evals == 9
+    else:  # per transition: num_steps leapfrog steps (hmc) or one score (mala, ula, ...)
+        per_transition = 3 if key.startswith("hmc") else 1
+        probes = chains.num_grad_evals - 9 * per_transition
+        if key in HEURISTIC:  # + the step-size heuristic's one-step probes at warm-up
+            assert probes >= 1 and probes == int(probes), chains.num_grad_evals
+        else:
+            assert probes == 0
     assert isinstance(chains.wall_time, float) and chains.wall_time >= 0
     assert chains.thin == 1 and chains.num_warmup == 4
     assert isinstance(chains.params, dict)
