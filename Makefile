@@ -61,7 +61,7 @@ bench: install bench-peers
 	$(PYTHON) benchmarks/loops.py
 	$(PYTHON) benchmarks/render.py
 
-# Every benchmark's smoke run (tiny settings, prints only, RESULTS.md untouched; ~10 minutes):
+# Every benchmark's smoke run (tiny settings, prints only, RESULTS.md untouched; 15-20 minutes):
 # checks that `make bench` (hours) will run here.
 bench-quick: install-bench
 	$(PYTHON) benchmarks/samplers.py --quick
