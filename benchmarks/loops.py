@@ -277,18 +277,14 @@ def sampling(cfg, ckpt: Path) -> dict:
             model.sampling_times = lambda n: trailing
         for num in batches:
             log(f"sampling: {name}, batch {num}")
+            loops_ = (
+                partial(diffusers_loop, model, theirs, steps, num, SEED, eta),
+                partial(package_loop, model, ours, num, SEED),
+            )
             with Section(name) as section:
-                (t_theirs, x_theirs), (t_ours, x_ours) = timed_pair(
-                    cfg.repeats,
-                    partial(diffusers_loop, model, theirs, steps, num, SEED, eta),
-                    partial(package_loop, model, ours, num, SEED),
-                )
+                (t_theirs, x_theirs), (t_ours, x_ours) = timed_pair(cfg.repeats, *loops_)
                 model.predict_eps = zero_eps  # the loops alone, without the network
-                (l_theirs, _), (l_ours, _) = timed_pair(
-                    cfg.loop_repeats,
-                    partial(diffusers_loop, model, theirs, steps, num, SEED, eta),
-                    partial(package_loop, model, ours, num, SEED),
-                )
+                (l_theirs, _), (l_ours, _) = timed_pair(cfg.loop_repeats, *loops_)
                 del model.predict_eps
             diff = (x_ours - x_theirs).abs()
             res[f"{name}_b{num}"] = {
