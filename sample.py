@@ -19,8 +19,10 @@ defaults (``mode_defaults``). Writes, in Hydra's run folder:
   from the latent posterior with the registry sampler) and ``inpaint.pt``;
 - ``render``: ``image.npy`` and ``image.pfm`` (linear HDR), ``image.png`` (tone-mapped,
   gamma 2.2) and ``render.json``, by path tracing (``render.method=pt|pt_mis``) or PSSMLT
-  (``render.method=pssmlt``: ``mh`` on primary samples, Kelemen's mixture from
-  ``render.*`` unless the ``mh`` config names a proposal).
+  (``render.method=pssmlt``: ``render.mutation=kelemen`` is ``mh`` on primary samples with
+  Kelemen's mixture from ``render.*`` unless the ``mh`` config names a proposal; ``mala``
+  and ``hmc`` mix Kelemen's large steps with gradient-based moves; ``sampler=`` gives
+  ``mh``, ``mala``/``hmc`` with ``sampler.wrap=true``, or a ``compose`` of them).
 
 Without ``sampler=...`` (or ``diffusion_sampler=...``) a checkpoint samples with the sampler
 it was trained with, and a target with ``hmc``.
@@ -154,6 +156,7 @@ def run_render(cfg: DictConfig, n: DictConfig, out_dir: Path) -> dict:
         time_limit_s=r.time_limit_s,
         progress=cfg.progress,
         batch_paths=r.batch_paths,
+        compile=r.compile,
     )
     if r.method == "pssmlt":
         result = render_pssmlt(
@@ -163,11 +166,11 @@ def run_render(cfg: DictConfig, n: DictConfig, out_dir: Path) -> dict:
             r.spp,
             r.integrand,
             sampler=instantiate(cfg.sampler) if cfg.get("sampler") is not None else None,
-            proposal_options={
-                k: r[k] for k in ("large_step_prob", "small_step", "s1", "s2", "sigma")
-            },
+            mutation=r.mutation,
+            proposal_options={k: r[k] for k in PROPOSAL_OPTIONS},
             num_chains=r.num_chains,
             num_bootstrap=r.num_bootstrap,
+            num_warmup=r.num_warmup,
             bootstrap_fraction=r.bootstrap_fraction,
             combine_large_steps=r.combine,
             **common,

@@ -9,13 +9,14 @@ import pytest
 import torch
 
 import genmcmc
-from genmcmc.samplers import SAMPLERS, Chains, Checkpoint, build, sample
+from genmcmc.samplers import HMC, MALA, MH, SAMPLERS, Chains, Checkpoint, build, sample
 from genmcmc.targets import Gaussian
 
 f64 = torch.float64
 CUDA = torch.cuda.is_available()
 
-# One configuration per sampler (two for annealed Langevin and for HMC's jitter / dense metric).
+# One configuration per sampler (two for annealed Langevin, for HMC's jitter / dense metric and
+# for compose's orders).
 SPECS = {
     "mh": ("mh", {"scale": 0.5}),
     "ula": ("ula", {"step_size": 0.05}),
@@ -43,6 +44,11 @@ SPECS = {
     "hmc_dense": ("hmc", {"step_size": 0.3, "num_steps": 4, "metric": "dense"}),
     "nuts": ("nuts", {"step_size": 0.3, "max_tree_depth": 5}),
     "chees": ("chees", {"step_size": 0.3}),
+    "compose_random": ("compose", {"kernels": (MH(scale=0.5), MALA(step_size=0.1))}),
+    "compose_cycle": (
+        "compose",
+        {"kernels": (MH(scale=0.5), MALA(step_size=0.1), HMC(num_steps=4)), "order": "cycle"},
+    ),
 }
 WARMUP, DRAWS = 30, 12  # 30 warm-up steps: Stan's windows (4 / 23 / 3) and every adaptation
 

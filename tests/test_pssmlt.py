@@ -18,8 +18,12 @@ from genmcmc.render import (
     PathTracer,
     PrimarySampleTarget,
     bootstrap,
+    caustic,
     furnace,
+    get_scene,
+    gradient_mutations,
     large_step_component,
+    large_steps,
     luminance,
     num_dims,
     pssmlt_proposal,
@@ -29,7 +33,7 @@ from genmcmc.render import (
     smallpt,
 )
 from genmcmc.render import pssmlt as pssmlt_module
-from genmcmc.samplers import MH, sample
+from genmcmc.samplers import HMC, MALA, MH, Compose, Sampler, sample
 from genmcmc.samplers.proposals import (
     ExponentialPerturbation,
     Independence,
@@ -87,6 +91,52 @@ def test_target_memo_hits_only_the_unmodified_last_tensor():
     v = target.last.u
     v[0, 0] = 0.5  # written in place: the memo is stale
     assert target.evaluate(v).pos[0, 0] == 0.5 and target.tracer.traced == 192
+
+
+def gradient_check(target: PrimarySampleTarget, score=None, seed: int = 0) -> dict:
+    """``score(u)`` (default the target's) against central finite differences of
+    ``log_prob`` along a random direction, on the rows where Ψ is smooth: lit paths whose
+    difference quotients at h and h/8 agree to 1e-6 (a row whose path changes branch within
+    h of u is not smooth there). Returns the fraction of smooth rows and the worst relative
+    error on them."""
+    g = gen(seed)
+    u = 0.02 + 0.96 * torch.rand(400, target.tracer.dim, generator=g, dtype=F64)
+    v = torch.randn(u.shape, generator=g, dtype=F64)
+
+    def quotient(h):
+        return (target.log_prob(u + h * v) - target.log_prob(u - h * v)) / (2 * h)
+
+    coarse, fine = quotient(1e-5), quotient(1e-5 / 8)
+    smooth = torch.isfinite(coarse) & torch.isfinite(fine)
+    smooth &= (coarse - fine).abs() <= 1e-6 * (1 + fine.abs())
+    directional = ((score or target.score)(u) * v).sum(-1)
+    error = (directional - fine).abs() / (1 + fine.abs())
+    return {"smooth": smooth.double().mean().item(), "error": error[smooth].max().item()}
+
+
+@pytest.mark.parametrize(("scene", "method"), [("furnace", "pt_mis"), ("caustic", "pt_mis")])
+def test_score_matches_finite_differences(scene, method):
+    """∇ᵤ log I by autograd through Ψ equals the finite-difference derivative on smooth
+    paths, to 1e-5 (the quotients' own error is ~1e-8); dark paths get a zero score."""
+    target = PrimarySampleTarget(PathTracer(get_scene(scene), 8, 6, method, 4))
+    report = gradient_check(target)
+    assert report["smooth"] > 0.5 and report["error"] < 1e-5, report
+    u = torch.rand(256, target.tracer.dim, generator=gen(1), dtype=F64)
+    lp, score = target.log_prob_and_score(u)
+    assert bool((score[~torch.isfinite(lp)] == 0).all()) and bool(torch.isfinite(score).all())
+    assert target.score(u) is score  # memoised with the log density
+
+
+def test_score_negative_control():
+    """The gradient of I instead of log I fails the same check."""
+    target = PrimarySampleTarget(PathTracer(caustic(), 8, 6, "pt_mis", 4))
+
+    def wrong(u):
+        lp, score = target.log_prob_and_score(u)
+        return score * lp.exp().unsqueeze(-1).nan_to_num(0.0)
+
+    report = gradient_check(target, wrong)
+    assert report["error"] > 1e-2, report
 
 
 def test_target_errors():
@@ -406,16 +456,21 @@ class PerChainSplats:
         return s(step, state, info)
 
 
-def furnace_check(method: str, proposal: Proposal | None = None, seed: int = 0) -> dict:
+def furnace_check(
+    method: str, proposal: Proposal | None = None, seed: int = 0, sampler: Sampler | None = None
+) -> dict:
     """PSSMLT's chains alone (``k = 0``), all started at one primary sample, render the
-    furnace: each pixel's error in standard errors of the mean of the independent chains."""
+    furnace: each pixel's error in standard errors of the mean of the independent chains.
+    ``sampler`` (default ``mh`` with ``proposal``, default Kelemen's) runs with its
+    parameters as given (no warm-up)."""
     tracer = PathTracer(furnace(), FURNACE_SIZE, FURNACE_SIZE, method, FURNACE_DEPTH)
     target = PrimarySampleTarget(tracer)
-    sampler = MH(proposal=proposal or pssmlt_proposal(tracer.dim))
+    if sampler is None:
+        sampler = MH(proposal=proposal or pssmlt_proposal(tracer.dim))
     g = gen(seed)
     x0 = torch.full((FURNACE_CHAINS, tracer.dim), 0.3, dtype=F64)  # pixel (1, 1), I = 74/64
     x = sample(target, sampler, x0, 1, thin=BURN_IN, seed=g, progress=False).samples[0]
-    splatter = ExpectedValueSplatter(target)
+    splatter = ExpectedValueSplatter(target, large_step=large_steps(sampler)[0])
     splatter.start(x)
     splats = PerChainSplats(splatter)
     sample(target, sampler, x, FURNACE_STEPS, seed=g, progress=False, callback=splats, store=False)
@@ -451,6 +506,39 @@ def test_furnace_chains_forget_their_start(method):
     below 1e-4 (Bonferroni). The standard error is about 5% of a pixel (1% would take 25× the
     mutations), so chains that stay near their start show as a z of tens."""
     report = furnace_check(method)
+    assert report["z"] < report["limit"], report
+
+
+@pytest.mark.parametrize(
+    "kernel",
+    [
+        "mala",
+        "hmc",
+        "compose_mala",
+        pytest.param("compose_hmc", marks=pytest.mark.slow),
+    ],
+)
+def test_furnace_with_gradient_mutations(kernel):
+    """The same furnace check, chains again all started at one path, for the registry's
+    ``mala`` and ``hmc`` on the unit torus alone (no large steps: their moves must carry the
+    chains over the whole image) and mixed with Kelemen's large steps
+    (:func:`gradient_mutations`). ``I`` is nearly constant here, so the drift is small and
+    the small steps are a wrapped random walk of σ = √(2ε) = 0.2 per coordinate (ε = 0.02;
+    ``hmc``: 2 leapfrog steps of 0.25): in 32 steps ≥ 1.1 per coordinate, so the chains
+    forget their start; a sampler that never moves fails (the negative control below)."""
+    dim = num_dims(FURNACE_DEPTH, "pt_mis")
+    small = {
+        "mala": MALA(step_size=0.02, wrap=True, adapt_mass_matrix=False),
+        "hmc": HMC(step_size=0.25, num_steps=2, wrap=True, adapt_mass_matrix=False),
+    }
+    base = kernel.removeprefix("compose_")
+    if kernel.startswith("compose"):
+        options = {"num_steps": 2} if base == "hmc" else {}
+        sampler = gradient_mutations(dim, base, step_size=small[base].step_size, **options)
+        assert isinstance(sampler, Compose) and sampler.kernels[1].wrap
+    else:
+        sampler = small[base]
+    report = furnace_check("pt_mis", sampler=sampler)
     assert report["z"] < report["limit"], report
 
 

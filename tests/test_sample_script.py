@@ -146,7 +146,9 @@ def test_render_pssmlt_proposal_from_the_config(tmp_path, monkeypatch):
         (["render.method=bdpt"], ValueError, "render.method must be one of"),
         (["render.dtype=float16"], ValueError, "render.dtype must be one of"),
         (["render.method=pt", "sampler=mh"], ValueError, "no Markov chain"),
-        (["render.method=pssmlt", "sampler=hmc"], TypeError, "mh"),
+        (["render.method=pssmlt", "sampler=hmc"], ValueError, "needs wrap=True"),
+        (["render.method=pssmlt", "sampler=nuts"], TypeError, "mh, mala or hmc"),
+        (["render.method=pssmlt", "render.mutation=langevin"], ValueError, "mutation"),
         (["render.small_step=lazy"], ValueError, "small_step must be one of"),
     ],
 )

@@ -17,6 +17,7 @@ from torch import nn
 import genmcmc
 from genmcmc.samplers import (
     HMC,
+    MALA,
     MH,
     SAMPLERS,
     AnnealedLangevin,
@@ -61,6 +62,7 @@ SPECS: dict[str, tuple[str, dict]] = {
     "hmc_dense": ("hmc", {"step_size": 0.2, "num_steps": 3, "metric": "dense"}),
     "nuts": ("nuts", {"step_size": 0.2, "max_tree_depth": 4}),
     "chees": ("chees", {"step_size": 0.2, "trajectory_length": 0.6}),
+    "compose": ("compose", {"kernels": (MH(scale=0.2), MALA(step_size=0.05))}),
 }
 KEYS = list(SPECS)
 STEP_PARAM = {"mh": "scale"}  # the step-size-like parameter of each sampler
@@ -157,10 +159,20 @@ def assert_chains_equal(a: Chains, b: Chains) -> None:
 
 
 def test_registry_names():
-    assert set(SAMPLERS) == {"mh", "ula", "mala", "annealed_langevin", "hmc", "nuts", "chees"}
+    assert set(SAMPLERS) == {
+        "mh",
+        "ula",
+        "mala",
+        "annealed_langevin",
+        "hmc",
+        "nuts",
+        "chees",
+        "compose",
+    }
     for name, cls in SAMPLERS.items():
         assert cls.name == name
-        assert cls.requires in ({"log_prob"}, {"score"})
+        if name != "compose":  # compose requires what its kernels do
+            assert cls.requires in ({"log_prob"}, {"score"})
 
 
 def test_sample_is_exported_at_top_level():
@@ -189,7 +201,7 @@ def test_build_unknown_parameter_named_and_valid_listed(key):
         build(name, **params, stepsize=0.1)
     msg = str(err.value)
     assert "stepsize" in msg
-    valid = "scale" if name == "mh" else "step_size"
+    valid = {"mh": "scale", "compose": "kernels"}.get(name, "step_size")
     assert valid in msg
 
 
@@ -296,7 +308,7 @@ def test_output_shapes_and_metadata(key, event_shape):
     assert "num_nonfinite" in chains.info
     for k, v in chains.info.items():
         assert v.shape == (5, 3), k
-    if SAMPLERS[SPECS[key][0]].adjusted:
+    if make_sampler(key).adjusted:
         # NUTS draws from its trajectory: no single proposal is accepted or not
         assert {"accept_prob", "accepted"} - ({"accepted"} if key == "nuts" else set()) <= set(
             chains.info
@@ -314,6 +326,9 @@ def test_output_shapes_and_metadata(key, event_shape):
         assert bool((steps >= 1).all())
     elif key == "mh":
         assert chains.num_grad_evals == 0
+    elif key == "compose":  # its draws' per-step counts, plus warm-up (tests/test_compose.py)
+        drawn = chains.info["num_grad_evals"].sum(0).double().mean()
+        assert isinstance(chains.num_grad_evals, float) and chains.num_grad_evals >= drawn
     else:  # per transition: num_steps leapfrog steps (hmc) or one score (mala, ula, ...)
         per_transition = 3 if key.startswith("hmc") else 1
         probes = chains.num_grad_evals - 9 * per_transition
@@ -471,7 +486,7 @@ def test_analytic_target_any_dtype(key, dtype):
     assert bool(torch.isfinite(chains.samples).all())
 
 
-@pytest.mark.parametrize("key", [k for k in KEYS if k != "nuts"])
+@pytest.mark.parametrize("key", [k for k in KEYS if k not in ("nuts", "compose")])
 def test_per_chain_step_size(key):
     """A [C] step size runs every chain at its own step: chains with the scalar's value
     reproduce the scalar run, the others differ. (NUTS draws random numbers per doubling of

@@ -10,3 +10,4 @@ adapt_mass_matrix: true
 per_chain_step_size: false  # true: one adapted step size per chain
 target_accept: 0.8
 divergence_threshold: 1000.0
+wrap: false                 # true: chains on the unit torus [0, 1)^d (primary sample space)

@@ -7,3 +7,4 @@ adapt_step_size: true
 adapt_mass_matrix: true
 per_chain_step_size: false
 target_accept: 0.574
+wrap: false                 # true: chains on the unit torus [0, 1)^d (primary sample space)

@@ -41,18 +41,27 @@ Estimators (smallpt: https://www.kevinbeason.com/smallpt/):
 
 from __future__ import annotations
 
+import functools
 import math
 import time
+import warnings
 from collections.abc import Callable
 
 import torch
 from torch import Tensor
 
-from genmcmc.validation import check_choice, check_count, check_float_dtype, check_int, check_number
+from genmcmc.validation import (
+    check_bool,
+    check_choice,
+    check_count,
+    check_float_dtype,
+    check_int,
+    check_number,
+)
 
 from .geometry import dot, intersect_spheres, normalize, sample_sphere_light, sphere_light_pdf
 from .image import pixel_index
-from .materials import Material, dielectric, diffuse_direction, reflect
+from .materials import Material, dielectric, diffuse_direction
 from .scene import Scene
 
 __all__ = [
@@ -95,6 +104,10 @@ class PathTracer:
         width, height: image size (the camera's aspect and the tent filter's pixel grid).
         method: ``"pt"`` (smallpt's estimator) or ``"pt_mis"`` (NEE + MIS).
         max_depth: ``D``, bounces with sampled directions (emission up to vertex ``D + 1``).
+        compile: run the vertex kernel :func:`bounce` through ``torch.compile``
+            (:func:`compiled_bounce`): the same paths, 2–4× the paths/s on the CPU after a
+            one-off compilation (~10–60 s per process; cached on disk by torch). Results
+            agree with the eager kernel to rounding (fused arithmetic), not bit for bit.
 
     Call with ``u [N, dim]`` in ``[0, 1]`` (floating, any device; float64 is needed for
     smallpt's radius-1e5 walls): returns the image position ``u[:, :2]`` ``[N, 2]`` and the
@@ -103,7 +116,13 @@ class PathTracer:
     """
 
     def __init__(
-        self, scene: Scene, width: int, height: int, method: str = "pt", max_depth: int = 16
+        self,
+        scene: Scene,
+        width: int,
+        height: int,
+        method: str = "pt",
+        max_depth: int = 16,
+        compile: bool = False,
     ):
         if not isinstance(scene, Scene):
             raise TypeError(f"scene must be a genmcmc.render.Scene, got {type(scene).__name__}")
@@ -114,11 +133,13 @@ class PathTracer:
         self.max_depth = check_count("max_depth", max_depth)
         self.stride = METHODS[method]
         self.dim = num_dims(max_depth, method)
+        self.compile = check_bool("compile", compile)
 
     def __repr__(self) -> str:
         return (
             f"PathTracer({self.scene.name!r}, {self.width}x{self.height}, "
-            f"method={self.method!r}, max_depth={self.max_depth}, dim={self.dim})"
+            f"method={self.method!r}, max_depth={self.max_depth}, dim={self.dim}"
+            f"{', compile=True' if self.compile else ''})"
         )
 
     def check(self, u: Tensor) -> None:
@@ -140,116 +161,168 @@ class PathTracer:
     def __call__(self, u: Tensor) -> tuple[Tensor, Tensor]:
         self.check(u)
         with torch.no_grad():
-            return self._trace(u)
+            return self.trace(u)
 
-    def _trace(self, u: Tensor) -> tuple[Tensor, Tensor]:
+    def trace(self, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Ψ(u) without the input check, differentiable in ``u`` where the path is (autograd
+        follows the path's own branch: the hit sphere, the material's choice, roulette)."""
         sc = self.scene.tensors(u.device, u.dtype)
-        mis = self.method == "pt_mis"
-        n_lights = int(sc.lights.numel())
         N = u.shape[0]
         pos = u[:, :2].clone()
         radiance = torch.zeros(N, 3, dtype=u.dtype, device=u.device)
-        # State of the live paths (compacted every bounce); idx maps them to rows of u.
+        # The live paths [M, 10] = (origin, direction, throughput, prev_pdf), compacted every
+        # bounce; idx maps them to rows of u.
         idx = torch.arange(N, device=u.device)
         o, d = self.scene.camera.generate_rays(pos, self.width, self.height)
-        beta = torch.ones(N, 3, dtype=u.dtype, device=u.device)
-        prev_diffuse = torch.zeros(N, dtype=torch.bool, device=u.device)
-        prev_pdf = torch.zeros(N, dtype=u.dtype, device=u.device)
-
+        path = torch.cat((o, d, torch.ones_like(o), torch.zeros_like(o[:, :1])), dim=1)
+        kernel = compiled_bounce() if self.compile else bounce
+        tables = (sc.center, sc.radius, sc.emission, sc.color, sc.material, sc.ior)
+        lights = (
+            (sc.lights, sc.light_index) if self.method == "pt_mis" and sc.lights.numel() else None
+        )
         for k in range(1, self.max_depth + 2):
-            hit = intersect_spheres(o, d, sc.center, sc.radius)
-            keep = hit.hit.nonzero().squeeze(1)
-            if keep.numel() == 0:
-                break
-            idx, o, d, beta = idx[keep], o[keep], d[keep], beta[keep]
-            prev_diffuse, prev_pdf = prev_diffuse[keep], prev_pdf[keep]
-            t, sid = hit.t[keep], hit.id[keep]
-
-            x = o + d * t.unsqueeze(-1)
-            n = normalize(x - sc.center[sid])
-            nl = torch.where((dot(n, d) < 0).unsqueeze(-1), n, -n)
-            Le = sc.emission[sid]
-            if mis and n_lights:
-                # BSDF-sampled hit of a light from a diffuse vertex o: balance weight.
-                w = torch.ones_like(t)
-                m = (prev_diffuse & (sc.light_index[sid] >= 0)).nonzero().squeeze(1)
-                if m.numel():
-                    s = sid[m]
-                    p_l = sphere_light_pdf(o[m], sc.center[s], sc.radius[s], d[m], t[m])
-                    w[m] = balance_heuristic(prev_pdf[m], p_l / n_lights)
-                Le = Le * w.unsqueeze(-1)
-            radiance.index_add_(0, idx, beta * Le)
-            if k > self.max_depth:
-                break
-
-            f = sc.color[sid]
+            last = k > self.max_depth
             cols = 2 + self.stride * (k - 1)
-            uk = u[idx, cols : cols + self.stride]
-            if k > RR_DEPTH:  # smallpt: if (++depth>5) if (erand48(Xi)<p) f=f*(1/p); else ...
-                p = f.max(dim=-1).values
-                live = (uk[:, 2] < p).nonzero().squeeze(1)
-                idx, x, d, n, nl, beta = idx[live], x[live], d[live], n[live], nl[live], beta[live]
-                f, uk, sid, p = f[live], uk[live], sid[live], p[live]
-                prev_diffuse, prev_pdf = prev_diffuse[live], prev_pdf[live]
-                f = f * (1 / p).unsqueeze(-1)
-                if idx.numel() == 0:
-                    break
-
-            material = sc.material[sid]
-            diffuse = material == Material.DIFFUSE
-            glass = material == Material.GLASS
-            d_diffuse = diffuse_direction(nl, uk[:, 0], uk[:, 1])
-            d_mirror = reflect(d, n)
-            g = dielectric(d, n, nl, sc.ior[sid])
-            P = 0.25 + 0.5 * g.Re
-            choose_reflect = g.tir | (uk[:, 0] < P)
-            w_glass = torch.where(
-                g.tir, torch.ones_like(P), torch.where(uk[:, 0] < P, g.Re / P, (1 - g.Re) / (1 - P))
-            )
-            d_glass = torch.where(choose_reflect.unsqueeze(-1), g.reflected, g.refracted)
-            d_new = torch.where(
-                diffuse.unsqueeze(-1),
-                d_diffuse,
-                torch.where(glass.unsqueeze(-1), d_glass, d_mirror),
-            )
-            f = torch.where(glass.unsqueeze(-1), f * w_glass.unsqueeze(-1), f)
-
-            if mis:
-                if n_lights:
-                    self._next_event(sc, radiance, idx, x, nl, beta * f, uk, diffuse, n_lights)
-                prev_pdf = torch.where(
-                    diffuse, dot(nl, d_new).clamp(min=0) / math.pi, torch.zeros_like(P)
-                )
-                prev_diffuse = diffuse
-            beta = beta * f
-            o, d = x, d_new
-            alive = (beta > 0).any(dim=-1).nonzero().squeeze(1)
+            uk = None if last else u[idx, cols : cols + self.stride]
+            light, path, alive = kernel(path, uk, tables, lights, k > RR_DEPTH, last)
+            radiance.index_add_(0, idx, light)
+            if last:
+                break
+            alive = alive.nonzero().squeeze(1)
             if alive.numel() == 0:
                 break
             if alive.numel() < idx.numel():
-                idx, o, d, beta = idx[alive], o[alive], d[alive], beta[alive]
-                prev_diffuse, prev_pdf = prev_diffuse[alive], prev_pdf[alive]
+                idx, path = idx[alive], path[alive]
         return pos, radiance
 
-    def _next_event(self, sc, radiance, idx, x, nl, beta_f, uk, diffuse, n_lights) -> None:
-        """Add the light-sampling strategy at the diffuse vertices ``x`` (``beta_f`` is the
-        throughput times the vertex's albedo after Russian roulette)."""
-        m = (diffuse & (beta_f > 0).any(dim=-1)).nonzero().squeeze(1)
-        if m.numel() == 0:
-            return
-        x, nl, beta_f, uk = x[m], nl[m], beta_f[m], uk[m]
-        scaled = uk[:, 3] * n_lights
-        j = scaled.floor().clamp(max=n_lights - 1)
-        s = sc.lights[j.long()]
-        omega, pdf = sample_sphere_light(x, sc.center[s], sc.radius[s], scaled - j, uk[:, 4])
-        cos = dot(nl, omega)
-        shadow = intersect_spheres(x, omega, sc.center, sc.radius)
-        ok = (pdf > 0) & (cos > 0) & shadow.hit & (shadow.id == s)
-        p_l = pdf / n_lights
-        p_b = cos.clamp(min=0) / math.pi
-        w = balance_heuristic(p_l, p_b)
-        scale = torch.where(ok, cos * w / (math.pi * p_l), torch.zeros_like(cos))
-        radiance.index_add_(0, idx[m], beta_f * sc.emission[s] * scale.unsqueeze(-1))
+
+@functools.cache
+def compiled_bounce() -> Callable:
+    """:func:`bounce` through ``torch.compile`` (dynamic batch size; one graph per flag
+    combination, built on first use). Where compilation fails (no C++ compiler for the CPU
+    backend, no Triton for CUDA) it warns once and returns :func:`bounce` itself."""
+
+    compiled = torch.compile(bounce, dynamic=True)
+    state = {"kernel": compiled}
+
+    def run(*args):
+        try:
+            return state["kernel"](*args)
+        except Exception as error:  # inductor raises many types; the eager kernel is exact
+            if state["kernel"] is bounce:
+                raise
+            warnings.warn(
+                f"torch.compile of the path tracer failed ({type(error).__name__}: "
+                f"{str(error).splitlines()[0] if str(error) else ''}); tracing eagerly",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            state["kernel"] = bounce
+            return bounce(*args)
+
+    return run
+
+
+def bounce(
+    path: Tensor,
+    uk: Tensor | None,
+    tables: tuple[Tensor, ...],
+    lights: tuple[Tensor, Tensor] | None,
+    roulette: bool,
+    last: bool,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """One vertex of ``M`` paths: trace their rays, collect emission, and (unless ``last``)
+    sample the next direction from the vertex's numbers ``uk [M, s]``.
+
+    Elementwise over rows (no data-dependent shapes, so it compiles into a few fused loops).
+    ``path [M, 10]`` holds each path's ray origin and direction, throughput ``β`` and the BSDF
+    density of the direction if it was sampled at a diffuse vertex (else 0; the MIS weight
+    of an emitter hit needs it); ``tables`` the spheres' ``(center, radius, emission, color,
+    material, ior)``; ``lights`` ``(lights, light_index)`` for next-event estimation
+    (``None``: BSDF sampling only). Returns the radiance added ``[M, 3]``, the next
+    ``path [M, 10]`` and whether each path goes on ``[M]`` (not after a miss, a failed
+    roulette or an absorption).
+    """
+    o, d, beta, prev_pdf = path[:, :3], path[:, 3:6], path[:, 6:9], path[:, 9]
+    center, radius, emission, color, material, ior = tables
+    hit = intersect_spheres(o, d, center, radius)
+    sid, t = hit.id, hit.t
+    hit3 = hit.hit.unsqueeze(-1)
+    x = o + d * torch.where(hit.hit, t, torch.zeros_like(t)).unsqueeze(-1)
+    Le = emission[sid]
+    if lights is not None:  # a BSDF-sampled hit of a light from a diffuse vertex o
+        light_id, light_index = lights
+        n_lights = light_id.shape[0]
+        p_l = sphere_light_pdf(o, center[sid], radius[sid], d, t)
+        w = balance_heuristic(prev_pdf, p_l / n_lights)
+        from_diffuse = (prev_pdf > 0) & (light_index[sid] >= 0)
+        Le = Le * torch.where(from_diffuse, w, torch.ones_like(w)).unsqueeze(-1)
+    light = torch.where(hit3, beta * Le, torch.zeros_like(beta))
+    if last:
+        return light, path, hit.hit
+    n = normalize(x - center[sid])
+    nl = torch.where((dot(n, d) < 0).unsqueeze(-1), n, -n)
+    f = color[sid]
+    live = hit.hit
+    if roulette:  # smallpt: if (++depth>5) if (erand48(Xi)<p) f=f*(1/p); else return
+        p = f.max(dim=-1).values
+        live = live & (uk[:, 2] < p)
+        f = f * (1 / p).unsqueeze(-1)
+    mat = material[sid]
+    diffuse = mat == int(Material.DIFFUSE)  # int: an IntEnum breaks torch.compile's graph
+    glass = (mat == int(Material.GLASS)).unsqueeze(-1)
+    d_diffuse = diffuse_direction(nl, uk[:, 0], uk[:, 1])
+    g = dielectric(d, n, nl, ior[sid])
+    P = 0.25 + 0.5 * g.Re
+    choose_reflect = g.tir | (uk[:, 0] < P)
+    w_glass = torch.where(
+        g.tir, torch.ones_like(P), torch.where(uk[:, 0] < P, g.Re / P, (1 - g.Re) / (1 - P))
+    )
+    d_glass = torch.where(choose_reflect.unsqueeze(-1), g.reflected, g.refracted)
+    d_new = torch.where(diffuse.unsqueeze(-1), d_diffuse, torch.where(glass, d_glass, g.reflected))
+    f = torch.where(glass, f * w_glass.unsqueeze(-1), f)
+    beta_f = torch.where(live.unsqueeze(-1), beta * f, torch.zeros_like(beta))
+    if lights is not None:
+        light = light + next_event(x, nl, beta_f, uk, diffuse & live, tables, lights)
+        prev_pdf = torch.where(
+            diffuse & live, dot(nl, d_new).clamp(min=0) / math.pi, torch.zeros_like(P)
+        )
+    else:
+        prev_pdf = torch.zeros_like(P)
+    path = torch.cat((x, d_new, beta_f, prev_pdf.unsqueeze(-1)), dim=1)
+    return light, path, (beta_f > 0).any(dim=-1)
+
+
+def next_event(
+    x: Tensor,
+    nl: Tensor,
+    beta_f: Tensor,
+    uk: Tensor,
+    diffuse: Tensor,
+    tables: tuple[Tensor, ...],
+    lights: tuple[Tensor, Tensor],
+) -> Tensor:
+    """The light-sampling strategy at the vertices ``x [N, 3]`` (``diffuse [N]`` marks those
+    where it applies; ``beta_f`` is the throughput times the vertex's albedo after Russian
+    roulette): the radiance it adds, ``[N, 3]``."""
+    center, radius, emission = tables[:3]
+    light_id = lights[0]
+    n_lights = light_id.shape[0]
+    scaled = uk[:, 3] * n_lights
+    j = scaled.floor().clamp(max=n_lights - 1)
+    s = light_id[j.long()]
+    omega, pdf = sample_sphere_light(x, center[s], radius[s], scaled - j, uk[:, 4])
+    cos = dot(nl, omega)
+    shadow = intersect_spheres(x, omega, center, radius)
+    ok = diffuse & (pdf > 0) & (cos > 0) & shadow.hit & (shadow.id == s)
+    p_l = pdf / n_lights
+    w = balance_heuristic(p_l, cos.clamp(min=0) / math.pi)
+    scale = torch.where(
+        ok, cos * w / (math.pi * torch.where(ok, p_l, torch.ones_like(p_l))), torch.zeros_like(cos)
+    )
+    return torch.where(
+        ok.unsqueeze(-1), beta_f * emission[s] * scale.unsqueeze(-1), torch.zeros_like(beta_f)
+    )
 
 
 def psi(
@@ -298,6 +371,7 @@ def render(
     progress: bool = False,
     callback: Callable[[int, int], None] | None = None,
     time_limit_s: float | None = None,
+    compile: bool = False,
 ) -> Tensor | tuple[Tensor, Tensor]:
     """Render a linear HDR image ``[H, W, 3]`` by splatting Ψ(u) and dividing by ``spp``.
 
@@ -318,9 +392,11 @@ def render(
         time_limit_s: stop after the first batch that ends past this wall-clock budget; each
             pixel is then divided by the paths it actually got (stratified: a whole number of
             passes over the image, plus one for the pixels the last pass reached).
+        compile: trace with :func:`compiled_bounce` (``torch.compile``; several times faster
+            once compiled, which takes ~10–60 s per process on the CPU; docs/render.md).
     """
     check_float_dtype("dtype", dtype)
-    tracer = PathTracer(scene, width, height, method, max_depth)
+    tracer = PathTracer(scene, width, height, method, max_depth, compile)
     spp = check_count("spp", spp)
     batch_paths = check_count("batch_paths", batch_paths)
     if return_stderr and stratify and spp < 2:
@@ -405,6 +481,7 @@ def render_smallpt(
     device: torch.device | str | None = None,
     dtype: torch.dtype = torch.float64,
     batch_paths: int = 1 << 16,
+    compile: bool = False,
 ) -> Tensor:
     """smallpt's own image formula: ``spp/4`` paths per 2×2 sub-pixel, each sub-pixel's mean
     clamped to ``[0, 1]`` *before* the four are averaged (smallpt's
@@ -413,9 +490,9 @@ def render_smallpt(
     ``image.ppm`` for ``smallpt <spp>`` at the same ``w, h``. Returns ``[H, W, 3]``.
 
     The clamp makes this biased (dark where a sub-pixel's radiance exceeds 1, e.g. the
-    light); :func:`render` is the unbiased linear image.
+    light); :func:`render` is the unbiased linear image. ``compile`` as :func:`render`'s.
     """
-    tracer = PathTracer(scene, width, height, "pt", max_depth)
+    tracer = PathTracer(scene, width, height, "pt", max_depth, compile)
     if scene.camera.filter != "tent":
         raise ValueError(f"render_smallpt needs the tent filter, got {scene.camera.filter!r}")
     spp = check_count("spp", spp, minimum=4)

@@ -51,7 +51,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from genmcmc.samplers import MH, sample
+from genmcmc.samplers import HMC, MALA, MH, Chains, Compose, Sampler, build, sample
 from genmcmc.samplers.driver import make_generator
 from genmcmc.samplers.proposals import (
     ExponentialPerturbation,
@@ -61,7 +61,13 @@ from genmcmc.samplers.proposals import (
     Proposal,
 )
 from genmcmc.targets import Uniform
-from genmcmc.validation import check_choice, check_count, check_float_dtype, check_number
+from genmcmc.validation import (
+    check_choice,
+    check_count,
+    check_float_dtype,
+    check_number,
+    check_probability,
+)
 
 from .image import luminance, pixel_index
 from .integrators import PathTracer
@@ -73,7 +79,10 @@ __all__ = [
     "PrimarySampleTarget",
     "Evaluation",
     "pssmlt_proposal",
+    "MUTATIONS",
+    "gradient_mutations",
     "pssmlt_sampler",
+    "large_steps",
     "large_step_component",
     "Bootstrap",
     "bootstrap",
@@ -92,6 +101,12 @@ to plan the sample counts of a time-limited run, which set the combination's wei
 SMALL_STEPS = ("kelemen", "gaussian")
 """Small-step kernels: Kelemen's exponential perturbation, or a wrapped Gaussian."""
 
+MUTATIONS = ("kelemen", "mala", "hmc")
+"""``render_pssmlt``'s mutations: Kelemen's ``mh`` mixture, or :func:`gradient_mutations`."""
+
+GRADIENT_WARMUP = 64
+"""Default warm-up steps (not splatted) that adapt a gradient kernel's step size."""
+
 
 class Evaluation(NamedTuple):
     u: Tensor  # [C, n] primary samples
@@ -99,16 +114,23 @@ class Evaluation(NamedTuple):
     rgb: Tensor  # [C, 3] contributions f(u)
     luminance: Tensor  # [C] I(u)
     version: int  # u._version when traced (an in-place write to u invalidates the memo)
+    score: Tensor | None = None  # [C, n] ∇ᵤ log I(u) (0 where I = 0), if it was asked for
 
 
 class PrimarySampleTarget:
     """The PSSMLT target on ``u [C, n]``: ``log_prob(u) = log luminance(Ψ(u))`` ``[C]``,
-    ``−inf`` where the path carries no light. No score (Ψ is discontinuous), so only ``mh``
-    samples it. ``event_shape = (tracer.dim,)``.
+    ``−inf`` where the path carries no light. ``event_shape = (tracer.dim,)``.
+
+    ``score(u) = ∇ᵤ log I(u)`` is autograd through Ψ along each path's own branch (the hit
+    spheres, the glass choices, the roulette outcomes): Ψ is piecewise smooth, and this is
+    the gradient of the piece ``u`` lies in. Where ``I(u) = 0`` or the gradient is not
+    finite (a measure-zero set: the tent filter's or a cosine sample's square root at 0) the
+    score is 0. Any deterministic drift keeps a Metropolis-adjusted proposal (``mala``,
+    ``hmc``) exact, so the discontinuities only cost acceptance, never bias.
 
     ``evaluate(u)`` returns the full :class:`Evaluation`; when ``u`` is (a view of the same
-    unmodified storage as) the tensor evaluated last — MH's proposal — the memo is returned
-    instead of tracing again.
+    unmodified storage as) the tensor evaluated last — a sampler's proposal — the memo is
+    returned instead of tracing again.
     """
 
     def __init__(self, tracer: PathTracer):
@@ -123,15 +145,38 @@ class PrimarySampleTarget:
     def __repr__(self) -> str:
         return f"PrimarySampleTarget({self.tracer!r})"
 
-    def evaluate(self, u: Tensor) -> Evaluation:
-        if self.last is not None and _same_tensor(u, self.last):
-            return self.last
-        pos, rgb = self.tracer(u)
-        self.last = Evaluation(u, pos, rgb, luminance(rgb), u._version)
+    def evaluate(self, u: Tensor, score: bool = False) -> Evaluation:
+        """Ψ(u), its luminance and (``score=True``) ∇ᵤ log I; memoised (see the class)."""
+        last = self.last
+        if last is not None and _same_tensor(u, last) and (last.score is not None or not score):
+            return last
+        if not score:
+            pos, rgb = self.tracer(u)
+            lum, grad = luminance(rgb), None
+        else:
+            self.tracer.check(u)
+            with torch.enable_grad():
+                leaf = u.detach().requires_grad_(True)
+                pos, rgb = self.tracer.trace(leaf)
+                lum = luminance(rgb)
+                lit = lum > 0
+                log_lum = torch.where(lit, torch.where(lit, lum, 1.0).log(), 0.0)
+                (grad,) = torch.autograd.grad(log_lum.sum(), leaf)
+            ok = lit.unsqueeze(-1) & torch.isfinite(grad)
+            grad = torch.where(ok, grad, 0.0)
+            pos, rgb, lum = pos.detach(), rgb.detach(), lum.detach()
+        self.last = Evaluation(u, pos, rgb, lum, u._version, grad)
         return self.last
 
     def log_prob(self, u: Tensor) -> Tensor:
         return self.evaluate(u).luminance.log()
+
+    def log_prob_and_score(self, u: Tensor) -> tuple[Tensor, Tensor]:
+        e = self.evaluate(u, score=True)
+        return e.luminance.log(), e.score
+
+    def score(self, u: Tensor) -> Tensor:
+        return self.evaluate(u, score=True).score
 
 
 def _same_tensor(u: Tensor, memo: Evaluation) -> bool:
@@ -171,19 +216,108 @@ def pssmlt_proposal(
     return Mixture([large, small], [large_step_prob, 1.0 - large_step_prob])
 
 
-def pssmlt_sampler(dim: int, sampler: MH | None = None, **proposal_options) -> MH:
-    """The registry ``mh`` PSSMLT runs on ``[0,1)^dim``: ``sampler`` (default ``MH()``) with
-    :func:`pssmlt_proposal` ``(dim, **proposal_options)`` as its proposal unless it has one
-    (MH's default Gaussian random walk would leave the unit cube)."""
-    sampler = MH() if sampler is None else sampler
+def gradient_mutations(
+    dim: int,
+    kernel: str = "mala",
+    large_step_prob: float = 0.3,
+    **kernel_options,
+) -> Compose:
+    """Gradient-based PSSMLT mutations: a random mixture (:class:`~genmcmc.samplers.Compose`)
+    of Kelemen's large step (``mh`` with an independent uniform ``u``, probability
+    ``large_step_prob``) and the registry's ``mala`` or ``hmc`` on the unit torus
+    (``wrap=True``; ``hmc``: 4 leapfrog steps), whose step size the warm-up adapts.
+    ``kernel_options`` go to that kernel (``step_size``, ``target_accept``, ...).
+
+    The drift ``∇ᵤ log I`` (:meth:`PrimarySampleTarget.score`) steers the small steps along
+    the path's piece of Ψ — the Langevin/Hamiltonian MLT of Luan et al. 2020
+    (https://doi.org/10.1145/3386569.3392382) and Li et al. 2015
+    (https://doi.org/10.1145/2816795.2818084), without their Hessian preconditioning; the
+    large steps jump between pieces and disconnected lit regions.
+    """
+    check_count("dim", dim)
+    kernel = check_choice("kernel", kernel, ["mala", "hmc"])
+    check_probability("large_step_prob", large_step_prob)
+    options = {"wrap": True, "adapt_mass_matrix": False, **kernel_options}
+    if kernel == "hmc":
+        options.setdefault("num_steps", 4)
+    small = build(kernel, **options)
+    if large_step_prob == 0:
+        return Compose([small])
+    large = MH(proposal=Independence(Uniform(0.0, 1.0, event_shape=dim)))
+    return Compose([large, small], weights=[large_step_prob, 1.0 - large_step_prob])
+
+
+def pssmlt_sampler(
+    dim: int, sampler: Sampler | None = None, mutation: str = "kelemen", **proposal_options
+) -> Sampler:
+    """The registry sampler PSSMLT runs on ``[0,1)^dim``.
+
+    ``sampler=None`` builds it from ``mutation``: ``"kelemen"`` is ``mh`` with
+    :func:`pssmlt_proposal` ``(dim, **proposal_options)``; ``"mala"`` and ``"hmc"`` are
+    :func:`gradient_mutations` (of ``proposal_options`` only ``large_step_prob`` applies).
+    A given ``sampler`` may be ``mh`` (without a proposal it gets Kelemen's mixture: MH's
+    default Gaussian random walk would leave the unit cube), ``mala`` or ``hmc`` with
+    ``wrap=True``, or a :class:`~genmcmc.samplers.Compose` of those.
+    """
+    if sampler is None:
+        mutation = check_choice("mutation", mutation, list(MUTATIONS))
+        if mutation != "kelemen":
+            large_step_prob = proposal_options.get("large_step_prob", 0.3)
+            return gradient_mutations(dim, mutation, large_step_prob)
+        sampler = MH()
+    if isinstance(sampler, Compose):
+        kernels = [pssmlt_sampler(dim, k, **proposal_options) for k in sampler.kernels]
+        return dataclasses.replace(sampler, kernels=kernels)
+    if isinstance(sampler, MALA | HMC):
+        if not sampler.wrap:
+            raise ValueError(
+                f"{sampler.name} on primary sample space needs wrap=True (its moves would "
+                f"leave the unit cube [0, 1)^{dim}); got wrap=False"
+            )
+        return sampler
     if not isinstance(sampler, MH):
         raise TypeError(
-            f"PSSMLT runs the registry's mh sampler; got {type(sampler).__name__} (the "
-            f"renderer has no score, so gradient-based samplers cannot sample it)"
+            f"PSSMLT runs the registry's mh, mala or hmc (wrap=True) or a compose of them; "
+            f"got {type(sampler).__name__}"
         )
     if sampler.proposal is not None:
         return sampler
     return dataclasses.replace(sampler, proposal=pssmlt_proposal(dim, **proposal_options))
+
+
+def large_steps(sampler: Sampler) -> tuple[Callable[[NamedTuple], Tensor] | None, float]:
+    """Which of a step's proposals are large steps (independent uniform ``u``), as a
+    function of the step's Info ``-> [C]`` bool, and their probability per step; ``(None,
+    0.0)`` when there are none. ``mh``: its proposal's large-step component
+    (:func:`large_step_component`); ``compose``: the ``mh`` kernels whose whole proposal is
+    the large step (a mixture inside a compose is not told apart)."""
+    if isinstance(sampler, MH):
+        component = large_step_component(sampler.kernel)
+        if component is None:
+            return None, 0.0
+        prob = sampler.proposal.probs[component] if isinstance(sampler.proposal, Mixture) else 1.0
+        return (lambda info: info.proposal_component == component), float(prob)
+    if isinstance(sampler, Compose):
+        which = [
+            i
+            for i, k in enumerate(sampler.kernels)
+            if isinstance(k, MH)
+            and not isinstance(k.kernel, Mixture)
+            and large_step_component(k.kernel) == 0
+        ]
+        if not which:
+            return None, 0.0
+        weights = sampler.weights or [1.0 / len(sampler.kernels)] * len(sampler.kernels)
+        index = torch.tensor(which)
+        prob = sum(weights[i] for i in which)
+        return (lambda info: torch.isin(info.kernel, index.to(info.kernel.device))), float(prob)
+    return None, 0.0
+
+
+def _has_gradient_kernel(sampler: Sampler) -> bool:
+    if isinstance(sampler, Compose):
+        return any(map(_has_gradient_kernel, sampler.kernels))
+    return isinstance(sampler, MALA | HMC)
 
 
 def large_step_component(proposal: Proposal) -> int | None:
@@ -294,8 +428,9 @@ class ExpectedValueSplatter:
     Args:
         target: the :class:`PrimarySampleTarget` that ``mh`` samples.
         k: the weights' constant (``0``: no uniform strategy).
-        large_step: the proposal component of the large steps
-            (:func:`large_step_component`), or ``None`` when there are none.
+        large_step: which proposals are large steps: ``mh``'s proposal component of them
+            (:func:`large_step_component`), a function of the step's Info ``-> [C]`` bool
+            (:func:`large_steps`), or ``None`` when there are none.
         time_limit_s: wall-clock budget, or ``None``.
     """
 
@@ -303,7 +438,7 @@ class ExpectedValueSplatter:
         self,
         target: PrimarySampleTarget,
         k: float = 0.0,
-        large_step: int | None = 0,
+        large_step: int | Callable[[NamedTuple], Tensor] | None = 0,
         time_limit_s: float | None = None,
     ):
         if time_limit_s is not None:
@@ -363,10 +498,12 @@ class ExpectedValueSplatter:
             raise RuntimeError("call ExpectedValueSplatter.start(starts) before sampling")
         y = self.target.last
         if y is None or y.u.shape != state.position.shape:
-            raise RuntimeError("ExpectedValueSplatter needs the target's last evaluation (mh)")
+            raise RuntimeError("ExpectedValueSplatter needs the target's last evaluation")
         a = info.accept_prob.to(self.lum.dtype)
         if self.large_step is None:
             large = torch.zeros_like(info.accepted)
+        elif callable(self.large_step):
+            large = self.large_step(info)
         else:
             large = info.proposal_component == self.large_step
         self._add_chain(self.pos, self.rgb, 1 - a, self.lum)
@@ -421,10 +558,12 @@ def render_pssmlt(
     method: str = "pt_mis",
     max_depth: int = 16,
     *,
-    sampler: MH | None = None,
+    mutation: str = "kelemen",
+    sampler: Sampler | None = None,
     proposal_options: dict | None = None,
     num_chains: int = 1 << 12,
     num_bootstrap: int | None = None,
+    num_warmup: int | None = None,
     seed: int | torch.Generator | None = None,
     device: torch.device | str | None = None,
     dtype: torch.dtype = torch.float64,
@@ -433,34 +572,41 @@ def render_pssmlt(
     progress: bool = False,
     batch_paths: int = 1 << 16,
     combine_large_steps: bool = True,
+    compile: bool = False,
 ) -> PSSMLTResult:
     """Render ``[H, W, 3]`` with PSSMLT: ``spp`` mutations per pixel on average
-    (``W·H·spp / num_chains`` ``mh`` steps per chain, rounded up) over Ψ of ``method``
+    (``W·H·spp / num_chains`` steps per chain, rounded up) over Ψ of ``method``
     (``"pt"`` or ``"pt_mis"``), after a bootstrap of ``num_bootstrap`` paths.
 
     Args:
-        sampler: the registry's ``MH`` (default ``MH()``); without a proposal it gets
-            Kelemen's mixture (:func:`pssmlt_sampler`).
+        mutation: ``"kelemen"`` (``mh`` with Kelemen's mixture), ``"mala"`` or ``"hmc"``
+            (:func:`gradient_mutations`); see :func:`pssmlt_sampler`.
+        sampler: a registry sampler instead (``mh``, ``mala``/``hmc`` with ``wrap=True``, or
+            a ``compose`` of them); an ``mh`` without a proposal gets Kelemen's mixture.
         proposal_options: :func:`pssmlt_proposal`'s options (``large_step_prob``,
             ``small_step``, ``s1``, ``s2``, ``sigma``) for that mixture.
         num_bootstrap: uniform paths for ``b̂`` and the starts; default
             ``BOOTSTRAP_PER_CHAIN · num_chains`` (a rare bright path is copied into about
             ``C · I / ΣI`` chains; docs/render.md).
+        num_warmup: adaptation steps before the splatting ones (they are not splatted;
+            the sampler is then frozen); default 0 for a sampler without adaptation,
+            ``GRADIENT_WARMUP`` for one with (a gradient kernel's step size).
         seed: an int, a generator on ``device``, or ``None``; same seed, same image.
-        time_limit_s: stop at this wall-clock budget (bootstrap included; the bootstrap
-            stops early at ``bootstrap_fraction · time_limit_s``); the image is then
-            normalised by the samples actually drawn.
+        time_limit_s: stop at this wall-clock budget (bootstrap and warm-up included; the
+            bootstrap stops early at ``bootstrap_fraction · time_limit_s``); the image is
+            then normalised by the samples actually drawn.
         progress: ``sample()``'s progress bar.
         batch_paths: bootstrap paths traced at once.
         combine_large_steps: also use the bootstrap's paths and the large steps as uniform
             Monte Carlo samples, combined with the chains by the balance heuristic
             (:class:`ExpectedValueSplatter`); ``False``: the chains alone.
+        compile: trace Ψ with ``torch.compile`` (:class:`PathTracer`'s ``compile``).
     """
     check_float_dtype("dtype", dtype)
     check_number("bootstrap_fraction", bootstrap_fraction, 0.0, 1.0, strict=True)
     start_time = time.perf_counter()
     device = torch.device(device) if device is not None else torch.device("cpu")
-    tracer = PathTracer(scene, width, height, method, max_depth)
+    tracer = PathTracer(scene, width, height, method, max_depth, compile)
     spp = check_count("spp", spp)
     num_chains = check_count("num_chains", num_chains)
     if num_bootstrap is None:
@@ -469,11 +615,11 @@ def render_pssmlt(
     if time_limit_s is not None:
         check_number("time_limit_s", time_limit_s, 0.0, strict=True)
     target = PrimarySampleTarget(tracer)
-    sampler = pssmlt_sampler(tracer.dim, sampler, **(proposal_options or {}))
-    large_step = large_step_component(sampler.proposal)
-    large_step_prob = 0.0
-    if large_step is not None:
-        large_step_prob = getattr(sampler.proposal, "probs", [1.0])[large_step]
+    sampler = pssmlt_sampler(tracer.dim, sampler, mutation, **(proposal_options or {}))
+    large_step, large_step_prob = large_steps(sampler)
+    if num_warmup is None:
+        num_warmup = GRADIENT_WARMUP if _has_gradient_kernel(sampler) else 0
+    num_warmup = check_count("num_warmup", num_warmup, minimum=0)
     planned_mutations = width * height * spp
     uniform: list[Evaluation] = []  # the bootstrap's paths, splatted once k is known
 
@@ -494,11 +640,25 @@ def render_pssmlt(
         on_batch=keep,
     )
     bootstrap_time = time.perf_counter() - start_time
+    chains: Tensor | Chains = boot.starts
+    if num_warmup:  # adapt, then go on from the adapted states with the frozen sampler
+        chains = sample(
+            target,
+            sampler,
+            boot.starts,
+            0,
+            num_warmup=num_warmup,
+            seed=generator,
+            progress=progress,
+        )
+        step_time = chains.wall_time / num_warmup
+        sampler = None
     mutations = planned_mutations
     if time_limit_s is not None:
-        tic = time.perf_counter()
-        target.evaluate(boot.starts)  # one step's Ψ (memoised for splatter.start)
-        step_time = STEP_OVERHEAD * (time.perf_counter() - tic)
+        if not num_warmup:
+            tic = time.perf_counter()
+            target.evaluate(boot.starts)  # one step's Ψ (memoised for splatter.start)
+            step_time = STEP_OVERHEAD * (time.perf_counter() - tic)
         budget = time_limit_s - (time.perf_counter() - start_time)
         mutations = min(planned_mutations, num_chains * max(1.0, budget / step_time))
     # Balance heuristic: k = b̂ · (uniform samples) / (chain samples), from the plan (b̂ is
@@ -513,13 +673,13 @@ def render_pssmlt(
     uniform.clear()
     if time_limit_s is not None:
         splatter.time_limit_s = max(time_limit_s - (time.perf_counter() - start_time), 1e-9)
-    splatter.start(boot.starts)
+    splatter.start(chains if isinstance(chains, Tensor) else chains.state.position)
     sample(
         target,
         sampler,
-        boot.starts,
+        chains,
         math.ceil(planned_mutations / num_chains),
-        seed=generator,
+        seed=generator if sampler is not None else None,
         progress=progress,
         callback=splatter,
         store=False,

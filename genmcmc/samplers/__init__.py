@@ -16,6 +16,7 @@ from genmcmc.samplers.annealed_langevin import AnnealedLangevin
 from genmcmc.samplers.base import Sampler
 from genmcmc.samplers.chains import Chains, Checkpoint, Summary
 from genmcmc.samplers.chees import ChEES
+from genmcmc.samplers.compose import Compose
 from genmcmc.samplers.driver import sample
 from genmcmc.samplers.hmc import HMC
 from genmcmc.samplers.initial import uniform_initial_state
@@ -39,6 +40,7 @@ SAMPLERS: dict[str, type[Sampler]] = {
     "hmc": HMC,
     "nuts": NUTS,
     "chees": ChEES,
+    "compose": Compose,
 }
 
 
@@ -70,6 +72,7 @@ __all__ = [
     "HMC",
     "NUTS",
     "ChEES",
+    "Compose",
     "Proposal",
     "GaussianRandomWalk",
     "ExponentialPerturbation",

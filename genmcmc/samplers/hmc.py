@@ -10,6 +10,13 @@ Stan's heuristic; the metric ``M⁻¹`` (diagonal or dense) is the regularised c
 the draws in each slow window (75 / 25, 50, 100, … / 50). The metric pools every chain's
 draws; the step size is shared (the acceptance averaged over chains) or, with
 ``per_chain_step_size``, adapted per chain.
+
+With ``wrap=True`` the chains live on the unit torus ``[0, 1)^event`` (primary sample
+space): every leapfrog drift is wrapped, ``x ← wrap(x + ε Σ p)``. A translation on the torus
+is volume-preserving and reversible, so the Metropolis test with the usual energy stays exact
+for the target read as a function on the torus (its log_prob is only evaluated on
+``[0, 1)``; a density that jumps at a face is still sampled exactly, only with lower
+acceptance there).
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import (
     Sampler,
     all_finite,
+    check_state,
     metropolis,
     nonfinite_proposal,
     randn_like,
@@ -31,9 +39,10 @@ from genmcmc.samplers.base import (
 )
 from genmcmc.samplers.integrators import Trajectory, leapfrog
 from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
-from genmcmc.validation import check_count, check_positive
+from genmcmc.samplers.proposals import wrap_unit
+from genmcmc.validation import check_bool, check_count, check_positive
 
-__all__ = ["HMC", "HMCState", "HMCInfo", "hmc_transition", "one_step_hmc"]
+__all__ = ["HMC", "HMCState", "HMCInfo", "hmc_transition", "one_step_hmc", "on_unit_torus"]
 
 
 class HMCState(NamedTuple):
@@ -69,6 +78,11 @@ class HMC(Sampler):
             shared by all chains.
         target_accept: dual-averaging goal.
         divergence_threshold: energy error beyond which a transition is divergent.
+        wrap: positions on the unit torus ``[0, 1)^event`` (see the module docstring);
+            ``x0`` must lie in ``[0, 1]``. The mass-matrix warm-up estimates the variance of
+            the wrapped coordinates, which overstates the spread of a law that straddles a
+            face (mass near 0 and near 1): use ``adapt_mass_matrix=False`` then, or when the
+            law spreads over the whole torus.
     """
 
     step_size: float | Tensor = 0.1
@@ -81,6 +95,7 @@ class HMC(Sampler):
     per_chain_step_size: bool = False
     target_accept: float = 0.8
     divergence_threshold: float = 1000.0
+    wrap: bool = False
 
     name: ClassVar[str] = "hmc"
     requires: ClassVar[frozenset[str]] = frozenset({"log_prob"})
@@ -90,6 +105,7 @@ class HMC(Sampler):
         validate_metric_fields(self)
         check_count("num_steps", self.num_steps)
         check_positive("divergence_threshold", self.divergence_threshold)
+        check_bool("wrap", self.wrap)
 
     @property
     def grads_per_step(self) -> int:
@@ -99,6 +115,8 @@ class HMC(Sampler):
         return info.num_integration_steps if self.jitter_num_steps else self.num_steps
 
     def init(self, x0: Tensor, target: object) -> HMCState:
+        if self.wrap:
+            x0 = on_unit_torus(x0, target, self.name)
         x0, lp, s = self.initial_values(x0, target, log_prob=True, score=True)
         check_metric_shape(self.inverse_mass_matrix, self.metric, x0)
         return HMCState(x0, lp, s)
@@ -112,10 +130,12 @@ class HMC(Sampler):
             steps = torch.randint(
                 1, self.num_steps + 1, (x.shape[0],), generator=generator, device=x.device
             )
-        return hmc_transition(self, state, target, generator, self.num_steps, steps)[:2]
+        return hmc_transition(
+            self, state, target, generator, self.num_steps, steps, wrap=self.wrap
+        )[:2]
 
     def heuristic_kernel(self) -> HMC:
-        return one_step_hmc(self)
+        return one_step_hmc(self, wrap=self.wrap)
 
     def adaptation(self, num_warmup, state, target, generator):
         if num_warmup < 1 or not (self.adapt_step_size or self.adapt_mass_matrix):
@@ -123,9 +143,10 @@ class HMC(Sampler):
         return WindowAdaptation(self, state, target, generator, num_warmup)
 
 
-def one_step_hmc(sampler) -> HMC:
-    """HMC of one leapfrog step with ``sampler``'s step size and metric: the kernel whose
-    acceptance Stan's step-size heuristic probes for ``hmc``, ``nuts`` and ``chees``."""
+def one_step_hmc(sampler, wrap: bool = False) -> HMC:
+    """HMC of one leapfrog step with ``sampler``'s step size and metric (on the unit torus
+    with ``wrap``): the kernel whose acceptance Stan's step-size heuristic probes for
+    ``hmc``, ``nuts`` and ``chees``."""
     return HMC(
         step_size=sampler.step_size,
         num_steps=1,
@@ -134,7 +155,26 @@ def one_step_hmc(sampler) -> HMC:
         adapt_step_size=False,
         adapt_mass_matrix=False,
         divergence_threshold=sampler.divergence_threshold,
+        wrap=wrap,
     )
+
+
+def on_unit_torus(x0: Tensor, target: object, sampler: str) -> Tensor:
+    """``x0 [C, *event]`` checked to lie in ``[0, 1]`` and wrapped onto ``[0, 1)`` (1 is the
+    point 0), for a sampler with ``wrap=True``; ``ValueError`` naming the chains outside."""
+    check_state(x0, target)
+    flat = x0.detach().reshape(x0.shape[0], -1)
+    outside = (flat < 0) | (flat > 1)
+    bad = outside.any(dim=1)
+    if bool(bad.any()):
+        chains = bad.nonzero().flatten().tolist()
+        values = [flat[c][outside[c]][0].item() for c in chains[:5]]
+        raise ValueError(
+            f"{sampler} with wrap=True samples the unit torus [0, 1)^event, so x0 must lie in "
+            f"[0, 1]; chains {chains[:20]}{' ...' if len(chains) > 20 else ''} are outside "
+            f"(values {values})"
+        )
+    return wrap_unit(x0)
 
 
 def hmc_transition(
@@ -144,16 +184,25 @@ def hmc_transition(
     generator: torch.Generator,
     num_steps: int,
     steps_per_chain: Tensor | None = None,
+    wrap: bool = False,
 ) -> tuple[HMCState, HMCInfo, Trajectory]:
     """One HMC transition of ``num_steps`` leapfrog steps (``steps_per_chain [C]`` stops each
-    chain after its own number) with the sampler's ``step_size``, metric and
-    ``divergence_threshold``: the new state, its Info and the trajectory's end (accepted or
-    not). ``hmc`` and ``chees`` share it."""
+    chain after its own number; ``wrap``: on the unit torus) with the sampler's
+    ``step_size``, metric and ``divergence_threshold``: the new state, its Info and the
+    trajectory's end (accepted or not). ``hmc`` and ``chees`` share it."""
     x = state.position
     metric = metric_of(sampler, x)
     momentum = metric.momentum(randn_like(x, generator))
     end = leapfrog(
-        target, x, momentum, state.score, sampler.step_size, metric, num_steps, steps_per_chain
+        target,
+        x,
+        momentum,
+        state.score,
+        sampler.step_size,
+        metric,
+        num_steps,
+        steps_per_chain,
+        wrap,
     )
     energy_start = -state.log_prob + metric.kinetic_energy(momentum)
     energy_end = -end.log_prob + metric.kinetic_energy(end.momentum)

@@ -4,6 +4,11 @@ For ``H(x, p) = −log p(x) + ½ pᵀ Σ p`` with the inverse mass matrix ``Σ =
 :class:`~genmcmc.samplers.metric.Metric`:
 ``p ← p + (ε/2) ∇log p(x);  x ← x + ε Σ p;  p ← p + (ε/2) ∇log p(x)``. Symplectic and
 time-reversible; the energy error is O(ε²) over a fixed trajectory length.
+
+With ``wrap=True`` the position lives on the unit torus ``[0, 1)^event`` and the drift is
+``x ← wrap(x + ε Σ p)`` (:func:`~genmcmc.samplers.proposals.wrap_unit`): a translation on
+the torus, so the map stays volume-preserving and time-reversible for a target read as a
+function on the torus.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from torch import Tensor
 
 from genmcmc.samplers.base import per_chain, select
 from genmcmc.samplers.metric import Metric
+from genmcmc.samplers.proposals import wrap_unit
 from genmcmc.targets.base import log_prob_and_score
 
 __all__ = ["leapfrog", "Trajectory"]
@@ -35,20 +41,23 @@ def leapfrog(
     metric: Metric,
     num_steps: int,
     steps_per_chain: Tensor | None = None,
+    wrap: bool = False,
 ) -> Trajectory:
     """Integrate ``num_steps`` leapfrog steps from ``(position, momentum)``.
 
     ``score`` is ∇log p at ``position`` (cached by the caller); ``step_size`` a float or a
     ``[C]`` tensor (a negative entry integrates that chain backward in time).
     ``steps_per_chain [C]`` (each in ``1..num_steps``) stops chain ``c`` after its own number
-    of steps; the other chains go on. Costs ``num_steps`` batched log_prob + score
-    evaluations.
+    of steps; the other chains go on. ``wrap=True`` wraps every position update onto
+    ``[0, 1)``. Costs ``num_steps`` batched log_prob + score evaluations.
     """
     eps = per_chain(step_size, position)
     x, p, s, lp = position, momentum, score, None
     for i in range(num_steps):
         p_half = p + (0.5 * eps) * s
         x_new = x + eps * metric.velocity(p_half)
+        if wrap:
+            x_new = wrap_unit(x_new)
         lp_new, s_new = log_prob_and_score(target, x_new)
         p_new = p_half + (0.5 * eps) * s_new
         if steps_per_chain is None or i == 0:

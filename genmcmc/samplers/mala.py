@@ -4,7 +4,19 @@ Proposes the (preconditioned) ULA move ``x' = x + ε Σ ∇log p(x) + √(2ε) �
 it with the Metropolis–Hastings ratio for the asymmetric Gaussian proposal
 ``q(x' | x) = N(x'; x + ε Σ ∇log p(x), 2ε Σ)``, where ``Σ = M⁻¹`` is the metric
 (:mod:`~genmcmc.samplers.metric`; the identity by default). One log_prob + score evaluation
-per step: the current state's value and score are cached in the state.
+per step: the current state's value and score are cached in the state. In the package's
+Langevin convention ε is the course's τ²/2 (LMC ``x + (τ²/2) ∇log p + τ ξ``).
+
+With ``wrap=True`` the chains live on the unit torus ``[0, 1)^event`` (primary sample space)
+and the proposal is ``y = wrap(x + ε Σ s(x) + √(2ε) Σ^½ ξ)``, whose density on the torus is
+the wrapped normal ``Σ_k N(y + k; m(x), 2ε Σ)``, ``m(x) = x + ε Σ s(x)``, ``k ∈ ℤ^event``.
+The Hastings ratio uses it for both moves, per coordinate over the images ``k ∈ {−1, 0, 1}``
+of the minimum-image difference (a logsumexp). The dropped images ``|k| ≥ 2`` each weigh
+below ``exp(−1.125/σ²)``, ``σ² = 2ε Σ_ii``, so each coordinate's density is exact up to a
+relative error of about ``2 exp(−1/σ²)`` (< 1e-4 for σ < 0.3). This needs a diagonal metric.
+(The Gaussian ratio of the unwrapped move would be exact too — it is MALA on the periodic
+lift of the target — but the wrapped-normal ratio sums out the image and so accepts every
+move at least as often.)
 """
 
 from __future__ import annotations
@@ -25,11 +37,14 @@ from genmcmc.samplers.base import (
     select,
     sum_event,
 )
-from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
+from genmcmc.samplers.hmc import on_unit_torus
+from genmcmc.samplers.metric import Metric, check_metric_shape, metric_of, validate_metric_fields
+from genmcmc.samplers.proposals import wrap_unit
 from genmcmc.samplers.ula import langevin_step
 from genmcmc.targets.base import log_prob_and_score
+from genmcmc.validation import check_bool
 
-__all__ = ["MALA", "MALAState", "MALAInfo"]
+__all__ = ["MALA", "MALAState", "MALAInfo", "wrapped_normal_log_kernel"]
 
 
 class MALAState(NamedTuple):
@@ -53,6 +68,12 @@ class MALA(Sampler):
     https://doi.org/10.1111/1467-9868.00123) and, with ``adapt_mass_matrix``, the metric
     ``inverse_mass_matrix`` (``metric="diag"`` or ``"dense"``) is the regularised covariance
     of each slow window. ``per_chain_step_size`` adapts one step size per chain.
+
+    ``wrap=True``: the chains live on the unit torus (see the module docstring); ``x0`` must
+    lie in ``[0, 1]`` and ``metric`` must be ``"diag"``. The mass-matrix warm-up estimates
+    the variance of the wrapped coordinates, which overstates the spread of a law that
+    straddles a face (mass near 0 and near 1): use ``adapt_mass_matrix=False`` then, or when
+    the law spreads over the whole torus.
     """
 
     step_size: float | Tensor = 0.01
@@ -62,6 +83,7 @@ class MALA(Sampler):
     adapt_mass_matrix: bool = True
     per_chain_step_size: bool = False
     target_accept: float = 0.574
+    wrap: bool = False
 
     name: ClassVar[str] = "mala"
     requires: ClassVar[frozenset[str]] = frozenset({"log_prob"})
@@ -69,8 +91,16 @@ class MALA(Sampler):
 
     def __post_init__(self):
         validate_metric_fields(self)
+        check_bool("wrap", self.wrap)
+        if self.wrap and self.metric == "dense":
+            raise ValueError(
+                "mala: wrap=True needs metric='diag' (the wrapped-normal Hastings ratio is "
+                "taken per coordinate); got metric='dense'"
+            )
 
     def init(self, x0: Tensor, target: object) -> MALAState:
+        if self.wrap:
+            x0 = on_unit_torus(x0, target, self.name)
         x0, lp, s = self.initial_values(x0, target, log_prob=True, score=True)
         check_metric_shape(self.inverse_mass_matrix, self.metric, x0)
         return MALAState(x0, lp, s)
@@ -82,13 +112,18 @@ class MALA(Sampler):
         noise = randn_like(x, generator)
         drift, scaled_noise = metric.velocity(state.score), metric.scale_noise(noise)
         y = langevin_step(x, drift, self.step_size, scaled_noise)
+        if self.wrap:
+            y = wrap_unit(y)
         lp_y, s_y = log_prob_and_score(target, y)
-        # log q(x | y) − log q(y | x) for q(b | a) = N(b; a + ε Σ s(a), 2ε Σ), Σ = L Lᵀ: the
-        # forward residual is √(2ε) L ξ and the reverse one −L (√(2ε) ξ + ε Lᵀ S) with
-        # S = s(x) + s(y), so the correction is −√(ε/2) ξ·(LᵀS) − (ε/4) |LᵀS|².
-        eps = per_chain(self.step_size, lp_y)  # a float or [C]
-        w = metric.scale_noise_transpose(state.score + s_y)
-        correction = -((eps / 2) ** 0.5) * sum_event(noise * w) - (eps / 4) * sum_event(w * w)
+        if self.wrap:
+            correction = self.wrapped_correction(x, y, drift, s_y, metric)
+        else:
+            # log q(x | y) − log q(y | x) for q(b | a) = N(b; a + ε Σ s(a), 2ε Σ), Σ = L Lᵀ:
+            # the forward residual is √(2ε) L ξ and the reverse one −L (√(2ε) ξ + ε Lᵀ S)
+            # with S = s(x) + s(y), so the correction is −√(ε/2) ξ·(LᵀS) − (ε/4) |LᵀS|².
+            eps = per_chain(self.step_size, lp_y)  # a float or [C]
+            w = metric.scale_noise_transpose(state.score + s_y)
+            correction = -((eps / 2) ** 0.5) * sum_event(noise * w) - (eps / 4) * sum_event(w * w)
         log_alpha = (lp_y - state.log_prob) + correction
         # the correction is finite exactly where the proposal's score is
         nonfinite = nonfinite_proposal(lp_y) | (torch.isfinite(lp_y) & ~torch.isfinite(correction))
@@ -100,6 +135,20 @@ class MALA(Sampler):
         )
         return new_state, MALAInfo(accept_prob, accepted, nonfinite.long())
 
+    def wrapped_correction(
+        self, x: Tensor, y: Tensor, drift_x: Tensor, score_y: Tensor, metric: Metric
+    ) -> Tensor:
+        """``log q(x | y) − log q(y | x) [C]`` for the wrapped-normal proposal on the torus;
+        ``drift_x = Σ s(x)``. Σ is diagonal, so the normalising constants cancel."""
+        eps = per_chain(self.step_size, x)
+        variance = 2 * eps * (1.0 if metric.identity else metric.inverse)
+        forward = y - (x + eps * drift_x)
+        reverse = x - (y + eps * metric.velocity(score_y))
+        return sum_event(
+            wrapped_normal_log_kernel(reverse, variance)
+            - wrapped_normal_log_kernel(forward, variance)
+        )
+
     def heuristic_kernel(self) -> MALA:
         return self
 
@@ -107,3 +156,12 @@ class MALA(Sampler):
         if num_warmup < 1 or not (self.adapt_step_size or self.adapt_mass_matrix):
             return None
         return WindowAdaptation(self, state, target, generator, num_warmup)
+
+
+def wrapped_normal_log_kernel(difference: Tensor, variance: float | Tensor) -> Tensor:
+    """``log Σ_k exp(−(d + k)² / (2σ²))`` elementwise over the images ``k ∈ {−1, 0, 1}`` of
+    the minimum image ``d ∈ [−½, ½]`` of ``difference``: the unnormalised log density of a
+    wrapped normal of variance ``σ² = variance`` (broadcast against ``difference``)."""
+    d = difference - torch.round(difference)
+    images = torch.stack([d - 1.0, d, d + 1.0])
+    return torch.logsumexp(-images.square() / (2 * variance), dim=0)
