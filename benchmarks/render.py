@@ -3,14 +3,17 @@ compiled, against smallpt's C++; and path tracing against PSSMLT (Kelemen, MALA 
 mutations) at equal wall time on several scenes, scored over the whole image and over the
 caustic of the glass ball.
 
-    python benchmarks/render.py                  # full run: throughput ~4 min, the references
-                                                 # ~10 min (once, cached), equal time ~16 min
-                                                 # (2 scenes × 4 methods × (8 + 32) s × 3
-                                                 # seeds; ~20 min with PSSMLT-HMC)
-    python benchmarks/render.py --quick          # smoke run (< 2 min), prints only
+    python benchmarks/render.py                  # full run, ~35 min on 2 cores (below)
+    python benchmarks/render.py --quick          # smoke run (~1.5 min), prints only
     python benchmarks/render.py --methods PT PT+MIS PSSMLT PSSMLT-MALA PSSMLT-HMC
     python benchmarks/render.py --scenes caustic --budgets 4 16 64 --seeds 2
     python benchmarks/render.py --report-only    # the block again from --work-dir/results.json
+
+Expected durations of the full run on the 2 cores: throughput ~4 min (compilation included);
+the references ~10 min, once (cached); equal time ~20 min: 2 scenes × 4 methods × (8 + 32) s
+× 3 seeds = 16 min of budgets, plus the warm-ups and the gradient mutations' warm-up steps
+(``render_pssmlt``'s ``num_warmup``, which can overrun a short budget); ~4 min more with
+PSSMLT-HMC. With cached references, ~25 min.
 
 1. Throughput (``--width × --height``, default 128×96, max_depth 16, float64): paths/s of
    ``render(scene, W, H, spp, method, 16, seed=0, compile=...)`` for ``"pt"`` and
@@ -309,9 +312,14 @@ def pssmlt_throughput(methods: list[str], cfg: argparse.Namespace) -> list[dict]
             with Section() as section:
                 res = run_pssmlt(scene, METHOD_SPECS[m][1], 0, cfg.pssmlt_throughput_s, cfg)
             runs[m].append((res.num_mutations / res.wall_time, res, section.record()))
+    defaults = inspect.signature(render_pssmlt).parameters
+    chains = cfg.num_chains or defaults["num_chains"].default
     rows = []
     for m in methods:
         rate, res, _ = sorted(runs[m], key=lambda r: r[0])[len(runs[m]) // 2]  # the median
+        warmup = 0  # adaptation steps (not splatted, not in num_mutations)
+        if METHOD_SPECS[m][1] != "kelemen":
+            warmup = GRADIENT_WARMUP if cfg.num_warmup is None else cfg.num_warmup
         rec = {
             "scene": scene,
             "method": m,
@@ -322,6 +330,8 @@ def pssmlt_throughput(methods: list[str], cfg: argparse.Namespace) -> list[dict]
             "bootstrap_s": res.bootstrap_time,
             "mutations_per_s": rate,
             "all_mutations_per_s": [r[0] for r in runs[m]],
+            "warmup_steps": warmup,
+            "steps_per_s": (res.num_mutations + warmup * chains) / res.wall_time,
             "acceptance": res.acceptance,
         }
         rec |= _merge_sections([r[2] for r in runs[m]])
@@ -548,9 +558,7 @@ def mask_picture(scene_name: str, ref: dict, path: Path) -> Path:
     r0, r1, c0, c1 = ref["record"]["box"]
     h, w = shown.shape[:2]
     crop = (slice(max(r0 - 6, 0), min(r1 + 4, h)), slice(max(c0 - 6, 0), min(c1 + 6, w)))
-    fig, axes = plt.subplots(
-        1, 2, figsize=(9.6, 3.8), width_ratios=[w, 1.6 * (crop[1].stop - crop[1].start)]
-    )
+    fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.4))
     for ax, view in ((axes[0], (slice(None), slice(None))), (axes[1], crop)):
         ax.imshow(shown[view], interpolation="nearest")
         for region, color in ((ref["box"], "yellow"), (ref["regions"]["caustic"], "red")):
@@ -769,8 +777,10 @@ def _wins(runs: dict, a: str, b: str, budget: float, region: str) -> str:
 
 
 def _verdict(ratio: float, goal: float) -> str:
-    if math.isnan(ratio):
-        return "undetermined (the denominator's relMSE <= 0)"
+    """met / missed for ``ratio <= goal``; a ratio that is NaN (the denominator's relMSE
+    <= 0) or <= 0 (the numerator's) compares a value below the reference's resolution."""
+    if math.isnan(ratio) or ratio <= 0:
+        return "undetermined (a relMSE <= 0: below the reference's noise)"
     return "**met**" if ratio <= goal else "**missed**"
 
 
@@ -852,17 +862,21 @@ def throughput_report(res: dict) -> list[str]:
             f"compile=True, time_limit_s={meta['pssmlt_throughput_s']:g}, mutation=..., "
             f"{_pssmlt_call(meta)})`; mutations/s = `num_mutations / wall_time`, **the "
             f"bootstrap included**; median of {REPEATS} runs (the variants alternating) after "
-            f"an untimed {WARMUP_S:g} s call (*first call*, compilation included).",
+            f"an untimed {WARMUP_S:g} s call (*first call*, compilation included). The gradient "
+            "mutations' warm-up steps (adaptation, not splatted, not counted as mutations) are "
+            "inside the wall time too; *chain steps/s* counts them as well "
+            "(`(num_mutations + num_warmup · num_chains) / wall_time`).",
             "",
-            "| method | mutation | first call s | mutations | wall s | bootstrap s | "
-            "mutations/s | acceptance | load | others |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| method | mutation | first call s | mutations | warm-up steps | wall s | "
+            "bootstrap s | mutations/s | chain steps/s | acceptance | load | others |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in tp["pssmlt"]:
             lines.append(
                 f"| {r['method']} | `{r['mutation']}` | {r['first_call_s']:.1f} | "
-                f"{r['mutations']} | {r['pssmlt_wall_s']:.2f} | {r['bootstrap_s']:.2f} | "
-                f"{r['mutations_per_s']:,.0f} | {r['acceptance']:.3f} | {load_cell(r)} |"
+                f"{r['mutations']} | {r['warmup_steps']} | {r['pssmlt_wall_s']:.2f} | "
+                f"{r['bootstrap_s']:.2f} | {r['mutations_per_s']:,.0f} | "
+                f"{r['steps_per_s']:,.0f} | {r['acceptance']:.3f} | {load_cell(r)} |"
             )
     return lines
 

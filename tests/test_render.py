@@ -19,6 +19,7 @@ from genmcmc.render import (
     Camera,
     Material,
     PathTracer,
+    PrimarySampleTarget,
     Scene,
     Sphere,
     caustic,
@@ -373,6 +374,46 @@ def test_cuda_matches_cpu():
     # Rare branch flips at last-ulp differences are possible: compare the bulk.
     close = torch.isclose(gpu.cpu(), cpu, rtol=1e-6, atol=1e-9).all(dim=-1)
     assert close.float().mean() > 0.99
+
+
+def test_compile_falls_back_to_the_eager_kernel(monkeypatch):
+    """Where torch.compile fails (no C++ compiler, say) the tracer warns once and traces
+    eagerly: the same paths, bit for bit."""
+
+    def broken(fn, **kwargs):
+        def run(*args):
+            raise RuntimeError("no C++ compiler")
+
+        return run
+
+    integrators.compiled_bounce.cache_clear()
+    monkeypatch.setattr(torch, "compile", broken)
+    try:
+        tracer = PathTracer(caustic(), 8, 6, "pt_mis", 8, compile=True)
+        u = torch.rand(64, tracer.dim, generator=torch.Generator().manual_seed(2), dtype=F64)
+        with pytest.warns(RuntimeWarning, match="no C.. compiler"):
+            _, rgb = tracer(u)
+        _, eager = PathTracer(caustic(), 8, 6, "pt_mis", 8)(u)
+        assert torch.equal(rgb, eager)
+    finally:
+        integrators.compiled_bounce.cache_clear()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["pt", "pt_mis"])
+def test_compiled_kernel_matches_eager(method):
+    """``compile=True`` traces the same paths: rows agree to rounding (a branch may flip at
+    a last-ulp difference, so the bulk is compared), and so do the gradients."""
+    for make in (smallpt, caustic):
+        eager = PathTracer(make(), 16, 12, method, 8)
+        compiled = PathTracer(make(), 16, 12, method, 8, compile=True)
+        u = torch.rand(4096, eager.dim, generator=torch.Generator().manual_seed(5), dtype=F64)
+        close = torch.isclose(compiled(u)[1], eager(u)[1], rtol=1e-9, atol=1e-12).all(-1)
+        assert close.double().mean() > 0.99, (make.__name__, close.double().mean())
+        _, score = PrimarySampleTarget(compiled).log_prob_and_score(u)
+        _, reference = PrimarySampleTarget(eager).log_prob_and_score(u)
+        close = torch.isclose(score, reference, rtol=1e-7, atol=1e-9).all(-1)
+        assert close.double().mean() > 0.99, (make.__name__, close.double().mean())
 
 
 # ----------------------------------------------------------------------------- scenes

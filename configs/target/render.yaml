@@ -23,7 +23,7 @@ render:
   bootstrap_fraction: 0.25  # pssmlt with time_limit_s: the bootstrap stops at this share of it
   combine: true           # pssmlt: also splat the bootstrap and large steps as uniform samples (MIS)
   mutation: kelemen       # pssmlt without sampler=: kelemen (mh), mala or hmc (gradient-based, + large steps)
-  num_warmup: null        # pssmlt: unsplatted steps adapting a gradient kernel (null: 64 for mala/hmc, else 0)
+  num_warmup: null        # pssmlt: unsplatted steps adapting a gradient kernel (null: 16 for mala/hmc, else 0)
   # pssmlt's mh proposal when the sampler config has none (Kelemen et al. 2002):
   large_step_prob: 0.3    # independent uniform u
   small_step: kelemen     # kelemen: exponential perturbation in [s1, s2]; gaussian: sigma

@@ -81,6 +81,10 @@ METHODS = {"pt": 3, "pt_mis": 5}
 RR_DEPTH = 5
 """smallpt's Russian roulette starts at vertices deeper than this."""
 
+RECOMPILE_LIMIT = 64
+"""Graphs :func:`compiled_bounce` may build: 3 flag combinations per estimator (roulette,
+last vertex) × 2 estimators × grad mode on/off, per dtype and device."""
+
 
 def num_dims(max_depth: int, method: str = "pt") -> int:
     """Length of the primary-sample vector: ``2 + 3·max_depth`` (``"pt"``) or
@@ -153,9 +157,9 @@ class PathTracer:
                 f"u must have shape [N, {self.dim}] (num_dims({self.max_depth}, "
                 f"{self.method!r})), got {tuple(u.shape)}"
             )
-        bad = ~((u >= 0) & (u <= 1))
-        if bad.any():
-            i, j = (int(v) for v in bad.nonzero()[0])
+        low, high = torch.aminmax(u) if u.numel() else (u.new_zeros(()), u.new_zeros(()))
+        if not bool((low >= 0) & (high <= 1)):  # one pass; NaN fails too
+            i, j = (int(v) for v in (~((u >= 0) & (u <= 1))).nonzero()[0])
             raise ValueError(f"u must lie in [0, 1]; u[{i}, {j}] = {u[i, j].item()!r}")
 
     def __call__(self, u: Tensor) -> tuple[Tensor, Tensor]:
@@ -199,15 +203,18 @@ class PathTracer:
 @functools.cache
 def compiled_bounce() -> Callable:
     """:func:`bounce` through ``torch.compile`` (dynamic batch size; one graph per flag
-    combination, built on first use). Where compilation fails (no C++ compiler for the CPU
-    backend, no Triton for CUDA) it warns once and returns :func:`bounce` itself."""
+    combination, grad mode, dtype and device, built on first use: up to ``RECOMPILE_LIMIT``
+    of them, where torch's default of 8 would send later ones back to eager). Where
+    compilation fails (no C++ compiler for the CPU backend, no Triton for CUDA) it warns once
+    and traces with :func:`bounce` itself."""
 
     compiled = torch.compile(bounce, dynamic=True)
     state = {"kernel": compiled}
 
     def run(*args):
         try:
-            return state["kernel"](*args)
+            with torch._dynamo.config.patch(recompile_limit=RECOMPILE_LIMIT):
+                return state["kernel"](*args)
         except Exception as error:  # inductor raises many types; the eager kernel is exact
             if state["kernel"] is bounce:
                 raise
