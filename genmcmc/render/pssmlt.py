@@ -104,6 +104,11 @@ SMALL_STEPS = ("kelemen", "gaussian")
 MUTATIONS = ("kelemen", "mala", "hmc")
 """``render_pssmlt``'s mutations: Kelemen's ``mh`` mixture, or :func:`gradient_mutations`."""
 
+INITIAL_STEP_SIZE = {"mala": 1e-4, "hmc": 1e-3}
+"""Where the warm-up's step-size heuristic starts: near what it adapts to on the built-in
+scenes (``mala`` 6e-5, ``hmc`` 1e-3 on ``caustic``, ``pt_mis``), so that it needs few probes
+(each a gradient of all chains) instead of halving down from the registry's default."""
+
 GRADIENT_WARMUP = 16
 """Default warm-up steps (not splatted) that adapt a gradient kernel's step size: the
 acceptance is pooled over the chains, so dual averaging settles in a few steps (16 and 64
@@ -227,7 +232,8 @@ def gradient_mutations(
     """Gradient-based PSSMLT mutations: a random mixture (:class:`~genmcmc.samplers.Compose`)
     of Kelemen's large step (``mh`` with an independent uniform ``u``, probability
     ``large_step_prob``) and the registry's ``mala`` or ``hmc`` on the unit torus
-    (``wrap=True``; ``hmc``: 4 leapfrog steps), whose step size the warm-up adapts.
+    (``wrap=True``; ``hmc``: 4 leapfrog steps), whose step size the warm-up adapts from
+    ``INITIAL_STEP_SIZE``.
     ``kernel_options`` go to that kernel (``step_size``, ``target_accept``, ...).
 
     The drift ``∇ᵤ log I`` (:meth:`PrimarySampleTarget.score`) steers the small steps along
@@ -240,6 +246,7 @@ def gradient_mutations(
     kernel = check_choice("kernel", kernel, ["mala", "hmc"])
     check_probability("large_step_prob", large_step_prob)
     options = {"wrap": True, "adapt_mass_matrix": False, **kernel_options}
+    options.setdefault("step_size", INITIAL_STEP_SIZE[kernel])
     if kernel == "hmc":
         options.setdefault("num_steps", 4)
     small = build(kernel, **options)
