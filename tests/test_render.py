@@ -248,8 +248,11 @@ def test_render_seeded_and_stratified():
     assert torch.equal(a, render(scene, 4, 3, 4, seed=5))
     assert torch.equal(a, render(scene, 4, 3, 4, generator=torch.Generator().manual_seed(5)))
     assert not torch.equal(a, render(scene, 4, 3, 4, seed=6))
-    b = render(scene, 4, 3, 4, seed=5, batch_paths=7)  # batching does not change the image
-    torch.testing.assert_close(a, b)
+    # Another batching draws the vertices' numbers in another order: the same law.
+    a, sa = render(scene, 4, 3, 64, seed=5, return_stderr=True)
+    b, sb = render(scene, 4, 3, 64, seed=5, batch_paths=7, return_stderr=True)
+    assert not torch.equal(a, b)
+    assert ((a - b).abs() / (sa.square() + sb.square()).sqrt()).max() < 4.5
 
 
 # ----------------------------------------------------------------------------- estimators

@@ -170,13 +170,32 @@ class PathTracer:
     def trace(self, u: Tensor) -> tuple[Tensor, Tensor]:
         """Ψ(u) without the input check, differentiable in ``u`` where the path is (autograd
         follows the path's own branch: the hit sphere, the material's choice, roulette)."""
-        sc = self.scene.tensors(u.device, u.dtype)
-        N = u.shape[0]
         pos = u[:, :2].clone()
-        radiance = torch.zeros(N, 3, dtype=u.dtype, device=u.device)
+        return pos, self._radiance(pos, lambda idx, lo, hi: u[idx, lo:hi])
+
+    def trace_uniform(self, pos: Tensor, generator: torch.Generator) -> Tensor:
+        """The contributions ``[N, 3]`` of paths from image positions ``pos [N, 2]`` whose
+        other primary samples are uniform, drawn from ``generator`` one vertex at a time for
+        the paths that reach it: the law of ``Ψ(u)[1]`` with ``u[:, 2:]`` uniform, without
+        drawing the numbers of vertices a path never reaches (most of ``u`` for deep
+        ``max_depth``). What :func:`render` and :func:`render_smallpt` trace."""
+
+        def draw(idx: Tensor, lo: int, hi: int) -> Tensor:
+            shape = (idx.shape[0], hi - lo)
+            return torch.rand(shape, generator=generator, device=pos.device, dtype=pos.dtype)
+
+        with torch.no_grad():
+            return self._radiance(pos, draw)
+
+    def _radiance(self, pos: Tensor, numbers: Callable[[Tensor, int, int], Tensor]) -> Tensor:
+        """The paths' contributions ``[N, 3]``; ``numbers(idx, lo, hi)`` gives columns
+        ``lo:hi`` of the primary samples of rows ``idx`` (each asked for once)."""
+        sc = self.scene.tensors(pos.device, pos.dtype)
+        N = pos.shape[0]
+        radiance = torch.zeros(N, 3, dtype=pos.dtype, device=pos.device)
         # The live paths [M, 10] = (origin, direction, throughput, prev_pdf), compacted every
         # bounce; idx maps them to rows of u.
-        idx = torch.arange(N, device=u.device)
+        idx = torch.arange(N, device=pos.device)
         o, d = self.scene.camera.generate_rays(pos, self.width, self.height)
         path = torch.cat((o, d, torch.ones_like(o), torch.zeros_like(o[:, :1])), dim=1)
         kernel = compiled_bounce() if self.compile else bounce
@@ -187,7 +206,7 @@ class PathTracer:
         for k in range(1, self.max_depth + 2):
             last = k > self.max_depth
             cols = 2 + self.stride * (k - 1)
-            uk = None if last else u[idx, cols : cols + self.stride]
+            uk = None if last else numbers(idx, cols, cols + self.stride)
             light, path, alive = kernel(path, uk, tables, lights, k > RR_DEPTH, last)
             radiance.index_add_(0, idx, light)
             if last:
@@ -197,7 +216,7 @@ class PathTracer:
                 break
             if alive.numel() < idx.numel():
                 idx, path = idx[alive], path[alive]
-        return pos, radiance
+        return radiance
 
 
 @functools.cache
@@ -386,11 +405,13 @@ def render(
     pixel gets exactly ``spp`` paths (``u[:, :2]`` is uniform inside the pixel, the other
     columns uniform); with ``stratify=False`` all of ``u`` is uniform on ``[0,1)^n`` (as
     PSSMLT's large steps), each pixel gets ``spp`` paths on average, and the image is still
-    ``splat / spp``. Both are unbiased.
+    ``splat / spp``. Both are unbiased. The numbers after ``u[:, :2]`` are drawn one vertex
+    at a time for the paths that reach it (:meth:`PathTracer.trace_uniform`: the same law,
+    a fraction of the random numbers).
 
     Args:
-        seed / generator: an int seed or a ``torch.Generator`` on ``device`` (same seed, same
-            image on the same device); neither: a random seed.
+        seed / generator: an int seed or a ``torch.Generator`` on ``device`` (same seed and
+            ``batch_paths``, same image on the same device); neither: a random seed.
         device, dtype: where and in which precision paths are traced (float64 default;
             smallpt's radius-1e5 walls need it).
         return_stderr: also return the Monte Carlo standard error of every pixel
@@ -424,12 +445,12 @@ def render(
     start_time = time.perf_counter()
     for start in range(0, total, batch_paths):
         m = min(batch_paths, total - start)
-        u = torch.rand(m, tracer.dim, generator=g, device=device, dtype=dtype)
+        pos = torch.rand(m, 2, generator=g, device=device, dtype=dtype)
         if stratify:
             pix = torch.arange(start, start + m, device=device) % pixels
-            u[:, 0] = ((pix % width).to(dtype) + u[:, 0]) / width
-            u[:, 1] = ((pix // width).to(dtype) + u[:, 1]) / height
-        pos, rgb = tracer(u)
+            pos[:, 0] = ((pix % width).to(dtype) + pos[:, 0]) / width
+            pos[:, 1] = ((pix // width).to(dtype) + pos[:, 1]) / height
+        rgb = tracer.trace_uniform(pos, g)
         k = pixel_index(pos, width, height)
         acc.index_add_(0, k, rgb)
         if acc2 is not None:
@@ -514,10 +535,11 @@ def render_smallpt(
     acc = torch.zeros(cells, 3, dtype=dtype, device=device)
     for start in range(0, total, batch_paths):
         m = min(batch_paths, total - start)
-        u = torch.rand(m, tracer.dim, generator=g, device=device, dtype=dtype)
+        pos = torch.rand(m, 2, generator=g, device=device, dtype=dtype)
         cell = torch.arange(start, start + m, device=device) % cells
-        u[:, :2] = _subpixel_positions(cell, u[:, 0], u[:, 1], width, height)
-        _, rgb = tracer(u)
+        rgb = tracer.trace_uniform(
+            _subpixel_positions(cell, pos[:, 0], pos[:, 1], width, height), g
+        )
         acc.index_add_(0, cell, rgb)
     sub = (acc / samps).clamp(0, 1).view(height, width, 4, 3)
     return sub.sum(dim=2) * 0.25

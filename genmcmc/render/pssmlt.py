@@ -3,8 +3,9 @@
 Kelemen et al. 2002, "A simple and robust mutation strategy for the Metropolis light
 transport algorithm", https://doi.org/10.1111/1467-8659.00703. A path tracer is a map
 Ψ(u) = (image position, RGB contribution f) of primary samples ``u ∈ [0,1)^n``; PSSMLT runs
-the registry's ``mh`` sampler on u with the target density ``I(u) = luminance(f(u))`` (up to
-its normalisation ``b = ∫ I(u) du``) and estimates pixel ``j`` from the chains' draws:
+the registry's ``mh`` sampler (or a gradient-based kernel) on u with the target density
+``I(u) = luminance(f(u))`` (up to its normalisation ``b = ∫ I(u) du``) and estimates pixel
+``j`` from the chains' draws:
 
     P_j = W·H · b · E_{u ~ I/b}[ f(u) 1{u in pixel j} / I(u) ]
         ≈ b / (M / (W·H)) · Σ_steps [ (1 − a) f(x)/I(x) 1_j(x) + a f(y)/I(y) 1_j(y) ]
@@ -21,6 +22,9 @@ The pieces, each usable alone:
 - :func:`pssmlt_proposal`: the ``mh`` mixture — independent uniform large steps with
   probability 0.3 and small steps (Kelemen's exponential perturbation, s1 = 1/1024,
   s2 = 1/64, or a wrapped Gaussian, σ = 0.01) on the unit torus.
+- :func:`gradient_mutations`: Kelemen's large steps mixed (a registry ``compose``) with the
+  registry's ``mala`` or ``hmc`` on the unit torus, driven by the target's score
+  ∇ᵤ log I (autograd through Ψ).
 - :func:`bootstrap`: ``b`` from independent uniform paths and chain starts drawn in
   proportion to luminance (so chains start in the stationary law up to ``O(1/N)``).
 - :class:`ExpectedValueSplatter`: the ``sample()`` callback that accumulates the image and
@@ -413,10 +417,13 @@ def bootstrap(
 
 
 class ExpectedValueSplatter:
-    """The ``sample()`` callback of PSSMLT: after every ``mh`` step, splats the current state
+    """The ``sample()`` callback of PSSMLT: after every step, splats the current state
     ``x`` and the proposal ``y`` into an image, keeps the chains' colours in step with their
     states, and tallies acceptance, large steps and their luminance (all on the device).
     Returns ``True`` (stop) once ``time_limit_s`` seconds have passed since :meth:`start`.
+    ``y`` is the target's memo (:attr:`PrimarySampleTarget.last`): the sampler's last
+    evaluation in a step must be its proposal, as it is for ``mh``, ``mala``, ``hmc`` (the
+    trajectory's end) and a ``compose`` of them (which completes a missing score first).
 
     Two strategies estimate the image, combined by fixed weights that sum to one (so the sum
     is consistent whatever ``k`` is; Veach 1997, ch. 9):
