@@ -191,8 +191,9 @@ def is_pssmlt(method: str) -> bool:
 
 def _calibrate(call: Callable[[int], object], target_s: float, first: int, step: int) -> tuple:
     """``(spp, first_call_s)``: one call at ``first`` spp (compiles, if it will), then spp
-    doubled from ``first`` until a call takes a quarter of ``target_s``, extrapolated to
-    ``target_s`` (a multiple of ``step``)."""
+    doubled from ``first`` until a call takes a quarter of ``target_s``, timed once more (the
+    faster of the two: a call that compiled a new graph variant would understate the speed)
+    and extrapolated to ``target_s`` (a multiple of ``step``)."""
     t0 = time.perf_counter()
     call(first)
     first_call = time.perf_counter() - t0
@@ -202,6 +203,9 @@ def _calibrate(call: Callable[[int], object], target_s: float, first: int, step:
         call(spp)
         wall = time.perf_counter() - t0
         if wall >= target_s / 4:
+            t0 = time.perf_counter()
+            call(spp)
+            wall = min(wall, time.perf_counter() - t0)
             break
         spp *= 2
     return max(first, step * round(spp * target_s / wall / step)), first_call
