@@ -513,7 +513,7 @@ def test_furnace_chains_forget_their_start(method):
     "kernel",
     [
         "mala",
-        "hmc",
+        pytest.param("hmc", marks=pytest.mark.slow),
         "compose_mala",
         pytest.param("compose_hmc", marks=pytest.mark.slow),
     ],

@@ -309,7 +309,8 @@ def test_the_default_sampler_is_song_and_ermon_annealed_langevin():
         (
             {"sampler": DDIM()},
             TypeError,
-            "Valid sampler configs for NCSN: annealed_langevin, chees, hmc, mala, mh, nuts, ula ",
+            "Valid sampler configs for NCSN: annealed_langevin, chees, compose, hmc, mala, mh, "
+            "nuts, ula ",
         ),
         (
             {"sampler": build("annealed_langevin", initial_temperature=10.0)},
