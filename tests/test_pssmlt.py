@@ -33,7 +33,7 @@ from genmcmc.render import (
     smallpt,
 )
 from genmcmc.render import pssmlt as pssmlt_module
-from genmcmc.samplers import HMC, MALA, MH, Compose, Sampler, sample
+from genmcmc.samplers import HMC, MALA, MH, NUTS, Compose, Sampler, sample
 from genmcmc.samplers.proposals import (
     ExponentialPerturbation,
     Independence,
@@ -386,6 +386,14 @@ def test_render_pssmlt_errors():
         render_pssmlt(scene, 2, 2, 1, "pt", 2, sampler=object())
     with pytest.raises(ValueError, match="small_step must be one of"):
         render_pssmlt(scene, 2, 2, 1, "pt", 2, proposal_options={"small_step": "lazy"})
+    with pytest.raises(ValueError, match="mutation must be one of"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, mutation="langevin")
+    with pytest.raises(ValueError, match="not both"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, mutation="mala", sampler=MH())
+    with pytest.raises(ValueError, match="needs wrap=True"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, sampler=MALA())
+    with pytest.raises(TypeError, match="mh, mala or hmc"):
+        render_pssmlt(scene, 2, 2, 1, "pt", 2, sampler=Compose([MH(), NUTS()]))
     with pytest.raises(ValueError, match="bootstrap_fraction"):
         render_pssmlt(scene, 2, 2, 1, "pt", 2, bootstrap_fraction=1.0)
     with pytest.raises(ValueError, match="time_limit_s"):
@@ -399,6 +407,32 @@ def test_pssmlt_sampler_gives_an_mh_without_proposal_kelemens_mixture():
     assert default.scale == 0.3 and default.proposal.probs == [0.2, 0.8]
     assert default.proposal.proposals[0].distribution.event_shape == (5,)
     assert pssmlt_sampler(5).proposal.probs == [0.3, 0.7]
+
+
+def test_pssmlt_sampler_for_gradient_mutations():
+    """``mutation="mala"`` is a compose of the large step and a wrapped ``mala``; the large
+    steps are that kernel's steps; a given compose gets Kelemen's mixture for its bare ``mh``."""
+    sampler = pssmlt_sampler(5, mutation="mala", large_step_prob=0.2)
+    assert isinstance(sampler, Compose) and sampler.weights == pytest.approx((0.2, 0.8))
+    assert isinstance(sampler.kernels[1], MALA) and sampler.kernels[1].wrap
+    mask, prob = large_steps(sampler)
+    assert prob == pytest.approx(0.2)
+    info = type("Info", (), {"kernel": torch.tensor([0, 0, 1])})()
+    assert mask(info).tolist() == [True, True, False]
+    filled = pssmlt_sampler(5, Compose([MH(), HMC(wrap=True)]))
+    assert isinstance(filled.kernels[0].proposal, Mixture)
+    assert large_steps(filled) == (None, 0.0)  # a mixture inside a compose is not told apart
+
+
+def test_render_pssmlt_with_gradient_mutations_warms_up_then_splats():
+    """The warm-up (unsplatted), then the continued chains: the furnace's radiance, the
+    large steps recognised, and the same seed gives the same image."""
+    kw = dict(mutation="mala", num_chains=128, num_bootstrap=2048, seed=3)
+    a = render_pssmlt(furnace(), 4, 4, 128, "pt_mis", 4, **kw)
+    b = render_pssmlt(furnace(), 4, 4, 128, "pt_mis", 4, **kw)
+    torch.testing.assert_close(a.image, b.image, rtol=0, atol=0)
+    assert a.num_mutations == 128 * 16 and 0 < a.large_step_acceptance <= 1
+    assert abs(a.image.mean().item() / (1 - 0.5**5) - 1) < 0.02
 
 
 def test_render_pssmlt_time_limit():
@@ -514,7 +548,7 @@ def test_furnace_chains_forget_their_start(method):
     [
         "mala",
         pytest.param("hmc", marks=pytest.mark.slow),
-        "compose_mala",
+        pytest.param("compose_mala", marks=pytest.mark.slow),
         pytest.param("compose_hmc", marks=pytest.mark.slow),
     ],
 )

@@ -272,8 +272,13 @@ def pssmlt_sampler(
     default Gaussian random walk would leave the unit cube), ``mala`` or ``hmc`` with
     ``wrap=True``, or a :class:`~genmcmc.samplers.Compose` of those.
     """
+    mutation = check_choice("mutation", mutation, list(MUTATIONS))
+    if sampler is not None and mutation != "kelemen":
+        raise ValueError(
+            f"give a sampler or a mutation, not both (sampler {type(sampler).__name__}, "
+            f"mutation={mutation!r})"
+        )
     if sampler is None:
-        mutation = check_choice("mutation", mutation, list(MUTATIONS))
         if mutation != "kelemen":
             large_step_prob = proposal_options.get("large_step_prob", 0.3)
             return gradient_mutations(dim, mutation, large_step_prob)
