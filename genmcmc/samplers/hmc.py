@@ -31,7 +31,6 @@ from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import (
     Sampler,
     all_finite,
-    check_state,
     metropolis,
     nonfinite_proposal,
     randn_like,
@@ -39,10 +38,10 @@ from genmcmc.samplers.base import (
 )
 from genmcmc.samplers.integrators import Trajectory, leapfrog
 from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
-from genmcmc.samplers.proposals import wrap_unit
+from genmcmc.samplers.proposals import on_unit_torus
 from genmcmc.validation import check_bool, check_count, check_positive
 
-__all__ = ["HMC", "HMCState", "HMCInfo", "hmc_transition", "one_step_hmc", "on_unit_torus"]
+__all__ = ["HMC", "HMCState", "HMCInfo", "hmc_transition", "one_step_hmc"]
 
 
 class HMCState(NamedTuple):
@@ -157,24 +156,6 @@ def one_step_hmc(sampler, wrap: bool = False) -> HMC:
         divergence_threshold=sampler.divergence_threshold,
         wrap=wrap,
     )
-
-
-def on_unit_torus(x0: Tensor, target: object, sampler: str) -> Tensor:
-    """``x0 [C, *event]`` checked to lie in ``[0, 1]`` and wrapped onto ``[0, 1)`` (1 is the
-    point 0), for a sampler with ``wrap=True``; ``ValueError`` naming the chains outside."""
-    check_state(x0, target)
-    flat = x0.detach().reshape(x0.shape[0], -1)
-    outside = (flat < 0) | (flat > 1)
-    bad = outside.any(dim=1)
-    if bool(bad.any()):
-        chains = bad.nonzero().flatten().tolist()
-        values = [flat[c][outside[c]][0].item() for c in chains[:5]]
-        raise ValueError(
-            f"{sampler} with wrap=True samples the unit torus [0, 1)^event, so x0 must lie in "
-            f"[0, 1]; chains {chains[:20]}{' ...' if len(chains) > 20 else ''} are outside "
-            f"(values {values})"
-        )
-    return wrap_unit(x0)
 
 
 def hmc_transition(

@@ -37,9 +37,8 @@ from genmcmc.samplers.base import (
     select,
     sum_event,
 )
-from genmcmc.samplers.hmc import on_unit_torus
 from genmcmc.samplers.metric import Metric, check_metric_shape, metric_of, validate_metric_fields
-from genmcmc.samplers.proposals import wrap_unit
+from genmcmc.samplers.proposals import on_unit_torus, wrap_unit
 from genmcmc.samplers.ula import langevin_step
 from genmcmc.targets.base import log_prob_and_score
 from genmcmc.validation import check_bool

@@ -17,7 +17,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from genmcmc.samplers.base import per_chain, randn_like
+from genmcmc.samplers.base import check_state, per_chain, randn_like
 from genmcmc.validation import check_positive, check_probability
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "Independence",
     "Mixture",
     "wrap_unit",
+    "on_unit_torus",
 ]
 
 
@@ -55,6 +56,24 @@ def wrap_unit(x: Tensor) -> Tensor:
     """Map onto ``[0, 1)``; guards the float case where ``remainder`` returns exactly 1."""
     x = torch.remainder(x, 1.0)
     return torch.where(x >= 1.0, x - 1.0, x)
+
+
+def on_unit_torus(x0: Tensor, target: object, sampler: str) -> Tensor:
+    """``x0 [C, *event]`` checked to lie in ``[0, 1]`` and wrapped onto ``[0, 1)`` (1 is the
+    point 0), for a sampler with ``wrap=True``; ``ValueError`` naming the chains outside."""
+    check_state(x0, target)
+    flat = x0.detach().reshape(x0.shape[0], -1)
+    outside = (flat < 0) | (flat > 1)
+    bad = outside.any(dim=1)
+    if bool(bad.any()):
+        chains = bad.nonzero().flatten().tolist()
+        values = [flat[c][outside[c]][0].item() for c in chains[:5]]
+        raise ValueError(
+            f"{sampler} with wrap=True samples the unit torus [0, 1)^event, so x0 must lie in "
+            f"[0, 1]; chains {chains[:20]}{' ...' if len(chains) > 20 else ''} are outside "
+            f"(values {values})"
+        )
+    return wrap_unit(x0)
 
 
 class GaussianRandomWalk(Proposal):
