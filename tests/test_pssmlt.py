@@ -428,11 +428,11 @@ def test_render_pssmlt_with_gradient_mutations_warms_up_then_splats():
     """The warm-up (unsplatted), then the continued chains: the furnace's radiance, the
     large steps recognised, and the same seed gives the same image."""
     kw = dict(mutation="mala", num_chains=128, num_bootstrap=2048, seed=3)
-    a = render_pssmlt(furnace(), 4, 4, 128, "pt_mis", 4, **kw)
-    b = render_pssmlt(furnace(), 4, 4, 128, "pt_mis", 4, **kw)
+    a = render_pssmlt(furnace(), 4, 4, 128, "pt_mis", 2, **kw)
+    b = render_pssmlt(furnace(), 4, 4, 128, "pt_mis", 2, **kw)
     torch.testing.assert_close(a.image, b.image, rtol=0, atol=0)
     assert a.num_mutations == 128 * 16 and 0 < a.large_step_acceptance <= 1
-    assert abs(a.image.mean().item() / (1 - 0.5**5) - 1) < 0.02
+    assert abs(a.image.mean().item() / (1 - 0.5**3) - 1) < 0.02
 
 
 def test_render_pssmlt_time_limit():
@@ -491,13 +491,17 @@ class PerChainSplats:
 
 
 def furnace_check(
-    method: str, proposal: Proposal | None = None, seed: int = 0, sampler: Sampler | None = None
+    method: str,
+    proposal: Proposal | None = None,
+    seed: int = 0,
+    sampler: Sampler | None = None,
+    depth: int = FURNACE_DEPTH,
 ) -> dict:
     """PSSMLT's chains alone (``k = 0``), all started at one primary sample, render the
     furnace: each pixel's error in standard errors of the mean of the independent chains.
     ``sampler`` (default ``mh`` with ``proposal``, default Kelemen's) runs with its
     parameters as given (no warm-up)."""
-    tracer = PathTracer(furnace(), FURNACE_SIZE, FURNACE_SIZE, method, FURNACE_DEPTH)
+    tracer = PathTracer(furnace(), FURNACE_SIZE, FURNACE_SIZE, method, depth)
     target = PrimarySampleTarget(tracer)
     if sampler is None:
         sampler = MH(proposal=proposal or pssmlt_proposal(tracer.dim))
@@ -508,7 +512,7 @@ def furnace_check(
     splatter.start(x)
     splats = PerChainSplats(splatter)
     sample(target, sampler, x, FURNACE_STEPS, seed=g, progress=False, callback=splats, store=False)
-    exact = 1 - 0.5 ** (FURNACE_DEPTH + 1)  # 17 emitting vertices x₁ … x₁₇
+    exact = 1 - 0.5 ** (depth + 1)  # depth + 1 emitting vertices (17 by default)
     image = splatter.image(exact)[..., 0].flatten()  # grey, f/I = 1: b·W·H · weight / M
     per_chain = exact * FURNACE_SIZE**2 * splats.weight / FURNACE_STEPS  # [C, W·H]
     torch.testing.assert_close(per_chain.mean(0), image)
@@ -560,7 +564,8 @@ def test_furnace_with_gradient_mutations(kernel):
     the small steps are a wrapped random walk of σ = √(2ε) = 0.2 per coordinate (ε = 0.02;
     ``hmc``: 2 leapfrog steps of 0.25): in 32 steps ≥ 1.1 per coordinate, so the chains
     forget their start; a sampler that never moves fails (the negative control below)."""
-    dim = num_dims(FURNACE_DEPTH, "pt_mis")
+    depth = 8  # half the gradient's cost; paths of up to 9 vertices
+    dim = num_dims(depth, "pt_mis")
     small = {
         "mala": MALA(step_size=0.02, wrap=True, adapt_mass_matrix=False),
         "hmc": HMC(step_size=0.25, num_steps=2, wrap=True, adapt_mass_matrix=False),
@@ -572,7 +577,7 @@ def test_furnace_with_gradient_mutations(kernel):
         assert isinstance(sampler, Compose) and sampler.kernels[1].wrap
     else:
         sampler = small[base]
-    report = furnace_check("pt_mis", sampler=sampler)
+    report = furnace_check("pt_mis", sampler=sampler, depth=depth)
     assert report["z"] < report["limit"], report
 
 
