@@ -98,6 +98,7 @@ from report import (  # noqa: E402
     load_cell,
     loadavg,
     machine,
+    save_figure,
     write_block,
 )
 
@@ -481,11 +482,7 @@ def digits_picture(
         ax.imshow(grid.numpy(), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
         ax.set_title(name if name not in fds else f"{name}\nFD {fds[name]:.1f}", fontsize=10)
     fig.suptitle(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def toys_picture(toys: dict[str, dict], path: Path) -> Path:
@@ -516,11 +513,7 @@ def toys_picture(toys: dict[str, dict], path: Path) -> Path:
             stats = toys[name]["samplers"].get(column)
             title = column if stats is None else f"{column}\nMMD {stats['mean']:.1e}"
             ax.set_title(f"{name.removeprefix('ddpm_')}: {title}", fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 # --- report -----------------------------------------------------------------------------------
@@ -1179,11 +1172,7 @@ def toys2_picture(res: dict, path: Path) -> Path:
             xy = rec.get("data" if column == "data" else "scatter")
             if xy is not None and bool(torch.isfinite(xy).all()):
                 ax.scatter(xy[:, 0], xy[:, 1], s=1, alpha=0.5, lw=0)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)
 
 
 def toys2_report(meta: dict, res: dict, rendered_again: bool = False) -> str:

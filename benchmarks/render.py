@@ -125,6 +125,7 @@ from report import (  # noqa: E402
     load_cell,
     loadavg,
     machine,
+    save_figure,
     write_block,
 )
 
@@ -436,17 +437,19 @@ def caustic_box(scene_name: str, width: int, height: int) -> tuple[int, int, int
 
 def render_pixels(tracer: PathTracer, pixels: Tensor, spp: int, generator: torch.Generator):
     """Σ f and Σ f² per pixel ``[H, W, 3]`` from ``spp`` paths in each of ``pixels`` (flat
-    indices), ``u[:, :2]`` uniform inside the pixel (as notebooks/03_rendering.py)."""
-    dtype = torch.float64
-    sums = torch.zeros(tracer.width * tracer.height, 3, dtype=dtype)
+    indices): image positions uniform inside the pixel, the rest of each path from
+    ``tracer.trace_uniform`` (as ``render``'s stratified paths)."""
+    width, height = tracer.width, tracer.height
+    sums = torch.zeros(width * height, 3, dtype=torch.float64)
     squares = torch.zeros_like(sums)
     total, batch = len(pixels) * spp, 1 << 16
     for start in range(0, total, batch):
         pix = pixels[torch.arange(start, min(start + batch, total)) % len(pixels)]
-        u = torch.rand(len(pix), tracer.dim, generator=generator, dtype=dtype)
-        u[:, 0] = (pix % tracer.width + u[:, 0]) / tracer.width
-        u[:, 1] = (pix // tracer.width + u[:, 1]) / tracer.height
-        _, rgb = tracer(u)
+        pos = torch.rand(len(pix), 2, generator=generator, dtype=torch.float64)
+        pos = torch.stack(
+            ((pix % width + pos[:, 0]) / width, (pix // width + pos[:, 1]) / height), 1
+        )
+        rgb = tracer.trace_uniform(pos, generator)
         sums.index_add_(0, pix, rgb)
         squares.index_add_(0, pix, rgb * rgb)
     shape = (tracer.height, tracer.width, 3)
@@ -579,11 +582,7 @@ def mask_picture(scene_name: str, ref: dict, path: Path) -> Path:
         f"{MASK_FACTOR:g}× median",
         fontsize=8,
     )
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 # --- 3. equal time ----------------------------------------------------------------------------
@@ -720,11 +719,7 @@ def convergence_plot(res: dict, path: Path) -> Path:
         f"{res['threads']} thread(s); reference variance subtracted",
         fontsize=10,
     )
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def side_by_side(images: dict[str, Tensor], titles: dict[str, str], ref: dict, path: Path) -> Path:
@@ -745,11 +740,7 @@ def side_by_side(images: dict[str, Tensor], titles: dict[str, str], ref: dict, p
                 ax.contour(mask[view], levels=[0.5], colors="red", linewidths=0.8)
             ax.set_axis_off()
         axes[0, k].set_title(titles[name], fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 # --- report -----------------------------------------------------------------------------------
