@@ -447,14 +447,21 @@ def run_script(script: str, *overrides: str) -> subprocess.CompletedProcess:
     return run
 
 
-def test_train_then_sample_cli(tmp_path):
-    """The documented command line: train.py, then sample.py on the checkpoint it wrote."""
-    run_script("train.py", *TOY, "trainer.max_epochs=1", f"hydra.run.dir={tmp_path / 'train'}")
-    ckpt = tmp_path / "train" / "checkpoints" / "last.ckpt"
+@pytest.fixture(scope="module")
+def toy_checkpoint(tmp_path_factory) -> Path:
+    """``last.ckpt`` of one epoch of the toy DDPM."""
+    out = tmp_path_factory.mktemp("toy_run")
+    train_script.train(compose_train(TOY + ["trainer.max_epochs=1"], out))
+    return out / "checkpoints" / "last.ckpt"
+
+
+def test_sample_cli_on_a_trained_checkpoint(toy_checkpoint, tmp_path):
+    """The documented command line ``python sample.py ckpt_path=...`` on the checkpoint a
+    training run wrote (``python train.py`` itself runs in the SIGTERM test)."""
     out = tmp_path / "sample"
     run = run_script(
         "sample.py",
-        f"ckpt_path={ckpt}",
+        f"ckpt_path={toy_checkpoint}",
         "num_samples=50",
         "batch_size=20",
         "progress=false",
@@ -485,14 +492,6 @@ def test_sample_from_checkpoint_is_reproducible_and_batch_size_free(tmp_path):
     a, b = draw(30, tmp_path / "a"), draw(30, tmp_path / "b")
     assert torch.equal(a, b)
     assert draw(7, tmp_path / "c").shape == a.shape
-
-
-@pytest.fixture(scope="module")
-def toy_checkpoint(tmp_path_factory) -> Path:
-    """``last.ckpt`` of one epoch of the toy DDPM."""
-    out = tmp_path_factory.mktemp("toy_run")
-    train_script.train(compose_train(TOY + ["trainer.max_epochs=1"], out))
-    return out / "checkpoints" / "last.ckpt"
 
 
 def test_loading_a_checkpoint_leaves_the_global_rng_alone(toy_checkpoint):
