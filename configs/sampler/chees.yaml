@@ -12,3 +12,4 @@ per_chain_step_size: false
 target_accept: 0.651        # of the harmonic-mean acceptance
 learning_rate: 0.025        # Adam on log T
 divergence_threshold: 1000.0
+compile: false             # true: the hot kernel through torch.compile (docs/samplers.md)

@@ -11,3 +11,4 @@ per_chain_step_size: false  # true: one adapted step size per chain
 target_accept: 0.8
 divergence_threshold: 1000.0
 wrap: false                 # true: chains on the unit torus [0, 1)^d (primary sample space)
+compile: false             # true: the hot kernel through torch.compile (docs/samplers.md)

@@ -8,3 +8,4 @@ adapt_mass_matrix: true
 per_chain_step_size: false
 target_accept: 0.574
 wrap: false                 # true: chains on the unit torus [0, 1)^d (primary sample space)
+compile: false             # true: the hot kernel through torch.compile (docs/samplers.md)

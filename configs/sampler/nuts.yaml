@@ -9,3 +9,4 @@ adapt_mass_matrix: true
 per_chain_step_size: false
 target_accept: 0.8
 divergence_threshold: 1000.0
+compile: false             # true: the hot kernel through torch.compile (docs/samplers.md)

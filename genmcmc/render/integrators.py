@@ -44,12 +44,12 @@ from __future__ import annotations
 import functools
 import math
 import time
-import warnings
 from collections.abc import Callable
 
 import torch
 from torch import Tensor
 
+from genmcmc.compiling import compiled
 from genmcmc.validation import (
     check_bool,
     check_choice,
@@ -83,10 +83,6 @@ METHODS = {"pt": 3, "pt_mis": 5}
 
 RR_DEPTH = 5
 """smallpt's Russian roulette starts at vertices deeper than this."""
-
-RECOMPILE_LIMIT = 64
-"""Graphs :func:`compiled_bounce` may build: 3 flag combinations per estimator (roulette,
-last vertex) × 2 estimators × grad mode on/off, per dtype and device."""
 
 
 def num_dims(max_depth: int, method: str = "pt") -> int:
@@ -224,32 +220,10 @@ class PathTracer:
 
 @functools.cache
 def compiled_bounce() -> Callable:
-    """:func:`bounce` through ``torch.compile`` (dynamic batch size; one graph per flag
-    combination, grad mode, dtype and device, built on first use: up to ``RECOMPILE_LIMIT``
-    of them, where torch's default of 8 would send later ones back to eager). Where
-    compilation fails (no C++ compiler for the CPU backend, no Triton for CUDA) it warns once
-    and traces with :func:`bounce` itself."""
-
-    compiled = torch.compile(bounce, dynamic=True)
-    state = {"kernel": compiled}
-
-    def run(*args):
-        try:
-            with torch._dynamo.config.patch(recompile_limit=RECOMPILE_LIMIT):
-                return state["kernel"](*args)
-        except Exception as error:  # inductor raises many types; the eager kernel is exact
-            if state["kernel"] is bounce:
-                raise
-            warnings.warn(
-                f"torch.compile of the path tracer failed ({type(error).__name__}: "
-                f"{str(error).splitlines()[0] if str(error) else ''}); tracing eagerly",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            state["kernel"] = bounce
-            return bounce(*args)
-
-    return run
+    """:func:`bounce` through :func:`~genmcmc.compiling.compiled` (dynamic batch size; one
+    graph per flag combination, grad mode, dtype and device, built on first use; the eager
+    kernel, with a warning, where compilation fails)."""
+    return compiled(bounce, "the path tracer", dynamic=True)
 
 
 def bounce(

@@ -192,21 +192,22 @@ def check_initial_score(score: Tensor, sampler: str) -> None:
         )
 
 
-def metropolis(
-    log_alpha: Tensor, generator: torch.Generator, nonfinite: Tensor
-) -> tuple[Tensor, Tensor]:
-    """Per-chain Metropolis decision for ``log_alpha [C]``.
+def metropolis(log_alpha: Tensor, u: Tensor, nonfinite: Tensor) -> tuple[Tensor, Tensor]:
+    """Per-chain Metropolis decision for ``log_alpha [C]`` with uniform draws ``u [C]``
+    (:func:`uniform`, drawn by the caller so that a compiled kernel takes them as input).
 
     Returns ``(accept_prob [C], accepted [C] bool)``; chains flagged ``nonfinite`` (or with a
     NaN ratio) are rejected with ``accept_prob`` 0.
     """
     log_alpha = torch.where(nonfinite | torch.isnan(log_alpha), -torch.inf, log_alpha)
     log_alpha = log_alpha.clamp(max=0.0)
-    u = torch.rand(
-        log_alpha.shape, generator=generator, device=log_alpha.device, dtype=log_alpha.dtype
-    )
     accepted = torch.log(u) < log_alpha
     return log_alpha.exp(), accepted
+
+
+def uniform(like: Tensor, generator: torch.Generator) -> Tensor:
+    """``U[0, 1)`` draws of ``like``'s shape, dtype and device (a Metropolis test's ``u``)."""
+    return torch.rand(like.shape, generator=generator, device=like.device, dtype=like.dtype)
 
 
 def select(accepted: Tensor, new: Tensor, old: Tensor) -> Tensor:

@@ -33,7 +33,7 @@ from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import Sampler, sum_event
 from genmcmc.samplers.hmc import HMC, HMCState, hmc_transition, one_step_hmc
 from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
-from genmcmc.validation import check_count, check_positive
+from genmcmc.validation import check_bool, check_count, check_positive
 
 __all__ = ["ChEES", "ChEESState", "ChEESInfo", "ChEESAdaptation", "halton"]
 
@@ -91,6 +91,7 @@ class ChEES(Sampler):
         target_accept: goal of the harmonic-mean acceptance (0.651).
         learning_rate: Adam's rate on log T.
         divergence_threshold: energy error beyond which a transition is divergent.
+        compile: take the leapfrog steps through ``torch.compile``, as ``hmc``'s.
     """
 
     step_size: float | Tensor = 0.1
@@ -105,6 +106,7 @@ class ChEES(Sampler):
     target_accept: float = 0.651
     learning_rate: float = LEARNING_RATE
     divergence_threshold: float = 1000.0
+    compile: bool = False
 
     name: ClassVar[str] = "chees"
     requires: ClassVar[frozenset[str]] = frozenset({"log_prob"})
@@ -118,6 +120,7 @@ class ChEES(Sampler):
         check_count("max_num_steps", self.max_num_steps)
         check_positive("learning_rate", self.learning_rate)
         check_positive("divergence_threshold", self.divergence_threshold)
+        check_bool("compile", self.compile)
 
     def num_grad_evals(self, info: ChEESInfo) -> Tensor:
         return info.num_integration_steps

@@ -17,6 +17,11 @@ is volume-preserving and reversible, so the Metropolis test with the usual energ
 for the target read as a function on the torus (its log_prob is only evaluated on
 ``[0, 1)``; a density that jumps at a face is still sampled exactly, only with lower
 acceptance there).
+
+``compile=True`` takes every leapfrog step through ``torch.compile``
+(:func:`~genmcmc.samplers.integrators.compiled_leapfrog_step`): the same random stream,
+equal chains up to rounding, several times the steps per second on small batches once
+compiled (docs/samplers.md).
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from genmcmc.samplers.base import (
     nonfinite_proposal,
     randn_like,
     select,
+    uniform,
 )
 from genmcmc.samplers.integrators import Trajectory, leapfrog
 from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
@@ -82,6 +88,7 @@ class HMC(Sampler):
             the wrapped coordinates, which overstates the spread of a law that straddles a
             face (mass near 0 and near 1): use ``adapt_mass_matrix=False`` then, or when the
             law spreads over the whole torus.
+        compile: take the leapfrog steps through ``torch.compile`` (the module docstring).
     """
 
     step_size: float | Tensor = 0.1
@@ -95,6 +102,7 @@ class HMC(Sampler):
     target_accept: float = 0.8
     divergence_threshold: float = 1000.0
     wrap: bool = False
+    compile: bool = False
 
     name: ClassVar[str] = "hmc"
     requires: ClassVar[frozenset[str]] = frozenset({"log_prob"})
@@ -105,6 +113,7 @@ class HMC(Sampler):
         check_count("num_steps", self.num_steps)
         check_positive("divergence_threshold", self.divergence_threshold)
         check_bool("wrap", self.wrap)
+        check_bool("compile", self.compile)
 
     @property
     def grads_per_step(self) -> int:
@@ -155,6 +164,7 @@ def one_step_hmc(sampler, wrap: bool = False) -> HMC:
         adapt_mass_matrix=False,
         divergence_threshold=sampler.divergence_threshold,
         wrap=wrap,
+        compile=sampler.compile,
     )
 
 
@@ -184,13 +194,14 @@ def hmc_transition(
         num_steps,
         steps_per_chain,
         wrap,
+        sampler.compile,
     )
     energy_start = -state.log_prob + metric.kinetic_energy(momentum)
     energy_end = -end.log_prob + metric.kinetic_energy(end.momentum)
     energy_error = energy_end - energy_start
     nonfinite = nonfinite_proposal(end.log_prob, end.score) | ~all_finite(end.position)
     divergent = ~torch.isfinite(energy_error) | (energy_error > sampler.divergence_threshold)
-    accept_prob, accepted = metropolis(-energy_error, generator, nonfinite)
+    accept_prob, accepted = metropolis(-energy_error, uniform(energy_error, generator), nonfinite)
     new_state = HMCState(
         select(accepted, end.position, x),
         torch.where(accepted, end.log_prob, state.log_prob),

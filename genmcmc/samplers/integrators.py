@@ -9,20 +9,27 @@ With ``wrap=True`` the position lives on the unit torus ``[0, 1)^event`` and the
 ``x ← wrap(x + ε Σ p)`` (:func:`~genmcmc.samplers.proposals.wrap_unit`): a translation on
 the torus, so the map stays volume-preserving and time-reversible for a target read as a
 function on the torus.
+
+``compile=True`` runs each step through ``torch.compile`` (:func:`compiled_leapfrog_step`):
+one fused kernel of the kicks, the drift and the target's log_prob and score.
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
+import torch
 from torch import Tensor
 
+from genmcmc.compiling import compiled
 from genmcmc.samplers.base import per_chain, select
 from genmcmc.samplers.metric import Metric
 from genmcmc.samplers.proposals import wrap_unit
 from genmcmc.targets.base import log_prob_and_score
 
-__all__ = ["leapfrog", "Trajectory"]
+__all__ = ["leapfrog", "leapfrog_step", "compiled_leapfrog_step", "Trajectory"]
 
 
 class Trajectory(NamedTuple):
@@ -42,6 +49,7 @@ def leapfrog(
     num_steps: int,
     steps_per_chain: Tensor | None = None,
     wrap: bool = False,
+    compile: bool = False,
 ) -> Trajectory:
     """Integrate ``num_steps`` leapfrog steps from ``(position, momentum)``.
 
@@ -49,17 +57,17 @@ def leapfrog(
     ``[C]`` tensor (a negative entry integrates that chain backward in time).
     ``steps_per_chain [C]`` (each in ``1..num_steps``) stops chain ``c`` after its own number
     of steps; the other chains go on. ``wrap=True`` wraps every position update onto
-    ``[0, 1)``. Costs ``num_steps`` batched log_prob + score evaluations.
+    ``[0, 1)``; ``compile=True`` takes each step with :func:`compiled_leapfrog_step`. Costs
+    ``num_steps`` batched log_prob + score evaluations.
     """
     eps = per_chain(step_size, position)
+    step = leapfrog_step
+    if compile:  # a tensor step size: a float would be baked into the graph
+        eps = torch.as_tensor(eps, dtype=position.dtype, device=position.device)
+        step = compiled_leapfrog_step()
     x, p, s, lp = position, momentum, score, None
     for i in range(num_steps):
-        p_half = p + (0.5 * eps) * s
-        x_new = x + eps * metric.velocity(p_half)
-        if wrap:
-            x_new = wrap_unit(x_new)
-        lp_new, s_new = log_prob_and_score(target, x_new)
-        p_new = p_half + (0.5 * eps) * s_new
+        x_new, p_new, s_new, lp_new = step(target, x, p, s, eps, metric, wrap)
         if steps_per_chain is None or i == 0:
             x, p, s, lp = x_new, p_new, s_new, lp_new
         else:
@@ -67,3 +75,29 @@ def leapfrog(
             x, p, s = select(active, x_new, x), select(active, p_new, p), select(active, s_new, s)
             lp = select(active, lp_new, lp)
     return Trajectory(x, p, lp, s)
+
+
+def leapfrog_step(
+    target: object,
+    x: Tensor,
+    p: Tensor,
+    s: Tensor,
+    eps: float | Tensor,
+    metric: Metric,
+    wrap: bool,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """One leapfrog step from ``(x, p)`` with score ``s`` at ``x`` and ``eps`` broadcast
+    against ``x``: ``(x', p', score(x') [C, *event], log p(x') [C])``."""
+    p_half = p + (0.5 * eps) * s
+    x_new = x + eps * metric.velocity(p_half)
+    if wrap:
+        x_new = wrap_unit(x_new)
+    lp_new, s_new = log_prob_and_score(target, x_new)
+    return x_new, p_half + (0.5 * eps) * s_new, s_new, lp_new
+
+
+@functools.cache
+def compiled_leapfrog_step() -> Callable:
+    """:func:`leapfrog_step` through :func:`~genmcmc.compiling.compiled` (one graph per
+    target, metric kind, ``wrap``, dtype and device, built on first use)."""
+    return compiled(leapfrog_step, "the leapfrog step")

@@ -17,16 +17,23 @@ relative error of about ``2 exp(−1/σ²)`` (< 1e-4 for σ < 0.3). This needs a
 (The Gaussian ratio of the unwrapped move would be exact too — it is MALA on the periodic
 lift of the target — but the wrapped-normal ratio sums out the image and so accepts every
 move at least as often.)
+
+``compile=True`` runs the step's arithmetic and the target's evaluation through
+``torch.compile`` (:func:`compiled_mala_kernel`); the noise and the uniform of the
+Metropolis test are drawn eagerly from the generator, so the stream is an eager run's.
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
 import torch
 from torch import Tensor
 
+from genmcmc.compiling import compiled
 from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import (
     Sampler,
@@ -36,6 +43,7 @@ from genmcmc.samplers.base import (
     randn_like,
     select,
     sum_event,
+    uniform,
 )
 from genmcmc.samplers.metric import Metric, check_metric_shape, metric_of, validate_metric_fields
 from genmcmc.samplers.proposals import on_unit_torus, wrap_unit
@@ -43,7 +51,14 @@ from genmcmc.samplers.ula import langevin_step
 from genmcmc.targets.base import log_prob_and_score
 from genmcmc.validation import check_bool
 
-__all__ = ["MALA", "MALAState", "MALAInfo", "wrapped_normal_log_kernel"]
+__all__ = [
+    "MALA",
+    "MALAState",
+    "MALAInfo",
+    "compiled_mala_kernel",
+    "mala_kernel",
+    "wrapped_normal_log_kernel",
+]
 
 
 class MALAState(NamedTuple):
@@ -73,6 +88,8 @@ class MALA(Sampler):
     the variance of the wrapped coordinates, which overstates the spread of a law that
     straddles a face (mass near 0 and near 1): use ``adapt_mass_matrix=False`` then, or when
     the law spreads over the whole torus.
+
+    ``compile=True``: the step through ``torch.compile`` (the module docstring).
     """
 
     step_size: float | Tensor = 0.01
@@ -83,6 +100,7 @@ class MALA(Sampler):
     per_chain_step_size: bool = False
     target_accept: float = 0.574
     wrap: bool = False
+    compile: bool = False
 
     name: ClassVar[str] = "mala"
     requires: ClassVar[frozenset[str]] = frozenset({"log_prob"})
@@ -91,6 +109,7 @@ class MALA(Sampler):
     def __post_init__(self):
         validate_metric_fields(self)
         check_bool("wrap", self.wrap)
+        check_bool("compile", self.compile)
         if self.wrap and self.metric == "dense":
             raise ValueError(
                 "mala: wrap=True needs metric='diag' (the wrapped-normal Hastings ratio is "
@@ -107,46 +126,11 @@ class MALA(Sampler):
     def step(
         self, state: MALAState, target: object, generator: torch.Generator
     ) -> tuple[MALAState, MALAInfo]:
-        x, metric = state.position, metric_of(self, state.position)
-        noise = randn_like(x, generator)
-        drift, scaled_noise = metric.velocity(state.score), metric.scale_noise(noise)
-        y = langevin_step(x, drift, self.step_size, scaled_noise)
-        if self.wrap:
-            y = wrap_unit(y)
-        lp_y, s_y = log_prob_and_score(target, y)
-        if self.wrap:
-            correction = self.wrapped_correction(x, y, drift, s_y, metric)
-        else:
-            # log q(x | y) − log q(y | x) for q(b | a) = N(b; a + ε Σ s(a), 2ε Σ), Σ = L Lᵀ:
-            # the forward residual is √(2ε) L ξ and the reverse one −L (√(2ε) ξ + ε Lᵀ S)
-            # with S = s(x) + s(y), so the correction is −√(ε/2) ξ·(LᵀS) − (ε/4) |LᵀS|².
-            eps = per_chain(self.step_size, lp_y)  # a float or [C]
-            w = metric.scale_noise_transpose(state.score + s_y)
-            correction = -((eps / 2) ** 0.5) * sum_event(noise * w) - (eps / 4) * sum_event(w * w)
-        log_alpha = (lp_y - state.log_prob) + correction
-        # the correction is finite exactly where the proposal's score is
-        nonfinite = nonfinite_proposal(lp_y) | (torch.isfinite(lp_y) & ~torch.isfinite(correction))
-        accept_prob, accepted = metropolis(log_alpha, generator, nonfinite)
-        new_state = MALAState(
-            select(accepted, y, x),
-            torch.where(accepted, lp_y, state.log_prob),
-            select(accepted, s_y, state.score),
-        )
-        return new_state, MALAInfo(accept_prob, accepted, nonfinite.long())
-
-    def wrapped_correction(
-        self, x: Tensor, y: Tensor, drift_x: Tensor, score_y: Tensor, metric: Metric
-    ) -> Tensor:
-        """``log q(x | y) − log q(y | x) [C]`` for the wrapped-normal proposal on the torus;
-        ``drift_x = Σ s(x)``. Σ is diagonal, so the normalising constants cancel."""
-        eps = per_chain(self.step_size, x)
-        variance = 2 * eps * (1.0 if metric.identity else metric.inverse)
-        forward = y - (x + eps * drift_x)
-        reverse = x - (y + eps * metric.velocity(score_y))
-        return sum_event(
-            wrapped_normal_log_kernel(reverse, variance)
-            - wrapped_normal_log_kernel(forward, variance)
-        )
+        x = state.position
+        noise, u = randn_like(x, generator), uniform(state.log_prob, generator)
+        eps = torch.as_tensor(self.step_size, dtype=x.dtype, device=x.device)
+        kernel = compiled_mala_kernel() if self.compile else mala_kernel
+        return kernel(state, target, noise, u, eps, metric_of(self, x), self.wrap)
 
     def heuristic_kernel(self) -> MALA:
         return self
@@ -155,6 +139,57 @@ class MALA(Sampler):
         if num_warmup < 1 or not (self.adapt_step_size or self.adapt_mass_matrix):
             return None
         return WindowAdaptation(self, state, target, generator, num_warmup)
+
+
+def mala_kernel(
+    state: MALAState,
+    target: object,
+    noise: Tensor,
+    u: Tensor,
+    step_size: Tensor,
+    metric: Metric,
+    wrap: bool,
+) -> tuple[MALAState, MALAInfo]:
+    """One MALA step of every chain from standard normal ``noise [C, *event]`` and the
+    Metropolis test's uniforms ``u [C]``; ``step_size`` a 0-d or ``[C]`` tensor."""
+    x = state.position
+    drift, scaled_noise = metric.velocity(state.score), metric.scale_noise(noise)
+    y = langevin_step(x, drift, step_size, scaled_noise)
+    if wrap:
+        y = wrap_unit(y)
+    lp_y, s_y = log_prob_and_score(target, y)
+    eps = per_chain(step_size, x)
+    if wrap:  # log q(x | y) − log q(y | x) of the wrapped normal; Σ diagonal, constants cancel
+        variance = 2 * eps * (1.0 if metric.identity else metric.inverse)
+        forward = y - (x + eps * drift)
+        reverse = x - (y + eps * metric.velocity(s_y))
+        correction = sum_event(
+            wrapped_normal_log_kernel(reverse, variance)
+            - wrapped_normal_log_kernel(forward, variance)
+        )
+    else:
+        # log q(x | y) − log q(y | x) for q(b | a) = N(b; a + ε Σ s(a), 2ε Σ), Σ = L Lᵀ:
+        # the forward residual is √(2ε) L ξ and the reverse one −L (√(2ε) ξ + ε Lᵀ S)
+        # with S = s(x) + s(y), so the correction is −√(ε/2) ξ·(LᵀS) − (ε/4) |LᵀS|².
+        eps = eps.reshape(-1)  # [1] or [C], against [C]
+        w = metric.scale_noise_transpose(state.score + s_y)
+        correction = -(eps / 2).sqrt() * sum_event(noise * w) - (eps / 4) * sum_event(w * w)
+    log_alpha = (lp_y - state.log_prob) + correction
+    # the correction is finite exactly where the proposal's score is
+    nonfinite = nonfinite_proposal(lp_y) | (torch.isfinite(lp_y) & ~torch.isfinite(correction))
+    accept_prob, accepted = metropolis(log_alpha, u, nonfinite)
+    new_state = MALAState(
+        select(accepted, y, x),
+        torch.where(accepted, lp_y, state.log_prob),
+        select(accepted, s_y, state.score),
+    )
+    return new_state, MALAInfo(accept_prob, accepted, nonfinite.long())
+
+
+@functools.cache
+def compiled_mala_kernel() -> Callable:
+    """:func:`mala_kernel` through :func:`~genmcmc.compiling.compiled`."""
+    return compiled(mala_kernel, "the MALA step")
 
 
 def wrapped_normal_log_kernel(difference: Tensor, variance: float | Tensor) -> Tensor:

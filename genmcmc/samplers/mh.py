@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from genmcmc.samplers.adaptation import StepSizeAdaptation
-from genmcmc.samplers.base import Sampler, metropolis, nonfinite_proposal, select
+from genmcmc.samplers.base import Sampler, metropolis, nonfinite_proposal, select, uniform
 from genmcmc.samplers.proposals import GaussianRandomWalk, Proposal
 from genmcmc.targets.base import log_prob
 from genmcmc.validation import check_positive, check_probability
@@ -86,7 +86,7 @@ class MH(Sampler):
         lp_new = log_prob(target, proposed.position)
         nonfinite = nonfinite_proposal(lp_new)
         log_alpha = lp_new - state.log_prob + proposed.log_correction
-        accept_prob, accepted = metropolis(log_alpha, generator, nonfinite)
+        accept_prob, accepted = metropolis(log_alpha, uniform(log_alpha, generator), nonfinite)
         new_state = MHState(
             select(accepted, proposed.position, state.position),
             torch.where(accepted, lp_new, state.log_prob),

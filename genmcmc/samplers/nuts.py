@@ -36,13 +36,16 @@ mean Metropolis acceptance over the trajectory, diagonal or dense metric.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
 import torch
 from torch import Tensor
 
+from genmcmc.compiling import compiled
 from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import Sampler, randn_like
 from genmcmc.samplers.hmc import HMC, one_step_hmc
@@ -52,7 +55,7 @@ from genmcmc.samplers.metric import (
     validate_metric_fields,
 )
 from genmcmc.targets.base import log_prob_and_score
-from genmcmc.validation import check_count, check_positive
+from genmcmc.validation import check_bool, check_count, check_positive
 
 __all__ = ["NUTS", "NUTSState", "NUTSInfo"]
 
@@ -83,6 +86,8 @@ class NUTS(Sampler):
         adapt_step_size, adapt_mass_matrix, per_chain_step_size, target_accept: warm-up, as
             ``hmc``'s.
         divergence_threshold: energy error beyond which a leaf is divergent (Stan's 1000).
+        compile: take each leaf (leapfrog step, log_prob and score, weights, progressive
+            draw) through ``torch.compile``, as ``hmc``'s leapfrog steps.
     """
 
     step_size: float | Tensor = 0.1
@@ -94,6 +99,7 @@ class NUTS(Sampler):
     per_chain_step_size: bool = False
     target_accept: float = 0.8
     divergence_threshold: float = 1000.0
+    compile: bool = False
 
     name: ClassVar[str] = "nuts"
     requires: ClassVar[frozenset[str]] = frozenset({"log_prob"})
@@ -103,6 +109,7 @@ class NUTS(Sampler):
         validate_metric_fields(self)
         check_count("max_tree_depth", self.max_tree_depth)
         check_positive("divergence_threshold", self.divergence_threshold)
+        check_bool("compile", self.compile)
 
     def num_grad_evals(self, info: NUTSInfo) -> Tensor:
         return info.num_leapfrog
@@ -162,6 +169,85 @@ def _flat_metric(sampler: NUTS, like: Tensor) -> Metric:
 def _point(x: Tensor, p: Tensor, s: Tensor, log_prob: Tensor, energy: Tensor) -> Tensor:
     """A phase point ``[C, 3D + 2]``: position, momentum, score, log density, energy."""
     return torch.cat((x, p, s, log_prob[:, None], energy[:, None]), dim=1)
+
+
+def leaf(target: object, edge: Tensor, half_step: Tensor, metric: Metric, event) -> Tensor:
+    """The phase point one leapfrog step from ``edge [C, 3D + 2]`` (``half_step [C, 1]``:
+    ±ε/2 per chain; ``metric`` on flattened points; ``event`` the target's event shape)."""
+    c, d = edge.shape[0], (edge.shape[1] - 2) // 3
+    x, p, s = edge[:, :d], edge[:, d : 2 * d], edge[:, 2 * d : 3 * d]
+    p_half = torch.addcmul(p, half_step, s)
+    x_new = torch.addcmul(x, 2 * half_step, metric.velocity(p_half))
+    log_prob, score = log_prob_and_score(target, x_new.view(c, *event))
+    score = score.reshape(c, d)
+    p_new = torch.addcmul(p_half, half_step, score)
+    energy = metric.kinetic_energy(p_new) - log_prob
+    return _point(x_new, p_new, score, log_prob, energy)
+
+
+def grow_subtree(
+    target: object,
+    metric: Metric,
+    event,
+    half_step: Tensor,
+    energy0: Tensor,
+    log_uniform: Tensor,
+    divergence_threshold: float,
+    edge: Tensor,
+    alive: Tensor,
+    sub_draw: Tensor,
+    sub_log_weight: Tensor,
+    sub_rho: Tensor | float,
+    statistics: tuple[Tensor, Tensor, Tensor, Tensor],
+):
+    """A subtree's next leaf, for the chains still ``alive``: the new edge, ``alive`` (not
+    divergent), the subtree's progressive draw (``log_uniform [C]`` its coin), log weight and
+    momentum sum, the leaf's momentum and velocity ``Σp``, and the transition's statistics
+    ``(num_leapfrog, num_nonfinite, sum_accept, divergent)`` counted on."""
+    new = leaf(target, edge, half_step, metric, event)
+    edge = torch.where(alive[:, None], new, edge)
+    energy = new[:, -1]
+    # NaN or log p = +inf (energy −inf) is a non-finite leaf: weight 0, divergent
+    log_weight = torch.nan_to_num(energy0 - energy, nan=-torch.inf, posinf=-torch.inf)
+    num_leapfrog, num_nonfinite, sum_accept, divergent = statistics
+    diverged = alive & (log_weight < -divergence_threshold)
+    statistics = (
+        num_leapfrog + alive,
+        num_nonfinite + (alive & ~(energy > -torch.inf)),  # NaN, or log p = +inf
+        sum_accept + alive * log_weight.clamp(max=0.0).exp(),
+        divergent | diverged,
+    )
+    alive = alive & ~diverged
+    total = torch.logaddexp(sub_log_weight, log_weight)
+    take = alive & _keep_new(log_uniform, log_weight, total)
+    sub_draw = torch.where(take[:, None], new, sub_draw)
+    sub_log_weight = torch.where(alive, total, sub_log_weight)
+    d = (new.shape[1] - 2) // 3
+    momentum = new[:, d : 2 * d].contiguous()
+    sub_rho = torch.where(alive[:, None], sub_rho + momentum, sub_rho)
+    return (
+        edge,
+        alive,
+        sub_draw,
+        sub_log_weight,
+        sub_rho,
+        momentum,
+        metric.velocity(momentum),
+        statistics,
+    )
+
+
+@functools.cache
+def compiled_grow() -> Callable:
+    """:func:`grow_subtree` through :func:`~genmcmc.compiling.compiled`."""
+    return compiled(grow_subtree, "the NUTS leaf")
+
+
+@functools.cache
+def compiled_turned_halves() -> Callable:
+    """Stan's U-turn checks (:func:`_turned_halves`) through
+    :func:`~genmcmc.compiling.compiled`."""
+    return compiled(_turned_halves, "the NUTS U-turn check")
 
 
 def _trailing(n: int, bit: int) -> int:
@@ -230,18 +316,6 @@ class _Tree:
         e = self.energy0
         return torch.rand(e.shape, generator=self.generator, device=e.device, dtype=e.dtype).log()
 
-    def leaf(self, target: object, edge: Tensor, half_step: Tensor) -> Tensor:
-        """One leapfrog step from ``edge`` (``half_step [C, 1]``: ±ε/2 per chain)."""
-        d, c = self.size, edge.shape[0]
-        x, p, s = edge[:, :d], edge[:, d : 2 * d], edge[:, 2 * d : 3 * d]
-        p_half = torch.addcmul(p, half_step, s)
-        x_new = torch.addcmul(x, 2 * half_step, self.metric.velocity(p_half))
-        log_prob, score = log_prob_and_score(target, x_new.view(c, *self.event))
-        score = score.reshape(c, d)
-        p_new = torch.addcmul(p_half, half_step, score)
-        energy = self.metric.kinetic_energy(p_new) - log_prob
-        return _point(x_new, p_new, score, log_prob, energy)
-
     def double(self, target: object, depth: int) -> None:
         """Build a subtree of ``2**depth`` leaves at a random end; merge it where valid."""
         e = self.energy0
@@ -250,32 +324,35 @@ class _Tree:
         half_step = (0.5 * torch.where(forward, eps, -eps))[:, None]  # each chain's direction
         edge = start_edge = torch.where(forward[:, None], self.right, self.left)
         alive = self.building  # chains whose subtree is still valid
-        sub_rho, sub_log_weight, sub_draw = 0.0, torch.full_like(e, -torch.inf), edge
+        sub_rho = torch.zeros_like(self.rho)
+        sub_log_weight, sub_draw = torch.full_like(e, -torch.inf), edge
         # Per level k (sub-subtrees of 2**k leaves): at the sub-subtree's first leaf s, the
         # momentum sum before s, p_s, Σp_s, and p, Σp of the leaf before s.
         checkpoints: list[tuple[Tensor, ...] | None] = [None] * depth
-        previous = (self.momentum(edge), self.metric.velocity(self.momentum(edge)))
+        edge_p = self.momentum(edge).contiguous()  # as the leaves' (one compiled graph)
+        previous = (edge_p, self.metric.velocity(edge_p))
         first = previous
+        statistics = (self.num_leapfrog, self.num_nonfinite, self.sum_accept, self.divergent)
+        grow, turned_halves = grow_subtree, _turned_halves
+        if self.sampler.compile:
+            grow, turned_halves = compiled_grow(), compiled_turned_halves()
         for n in range(2**depth):
-            leaf = self.leaf(target, edge, half_step)
-            edge = torch.where(alive[:, None], leaf, edge)
-            energy = leaf[:, -1]
-            # NaN or log p = +inf (energy −inf) is a non-finite leaf: weight 0, divergent
-            log_weight = torch.nan_to_num(self.energy0 - energy, nan=-torch.inf, posinf=-torch.inf)
-            self.num_leapfrog += alive
-            self.num_nonfinite += alive & ~(energy > -torch.inf)  # NaN, or log p = +inf
-            self.sum_accept += alive * log_weight.clamp(max=0.0).exp()
-            diverged = alive & (log_weight < -self.sampler.divergence_threshold)
-            self.divergent |= diverged
-            alive = alive & ~diverged
-            total = torch.logaddexp(sub_log_weight, log_weight)
-            take = alive & _keep_new(self._log_uniform(), log_weight, total)
-            sub_draw = torch.where(take[:, None], leaf, sub_draw)
-            sub_log_weight = torch.where(alive, total, sub_log_weight)
-            momentum = self.momentum(leaf)
-            velocity = self.metric.velocity(momentum)
             prefix = sub_rho
-            sub_rho = torch.where(alive[:, None], sub_rho + momentum, sub_rho)
+            edge, alive, sub_draw, sub_log_weight, sub_rho, momentum, velocity, statistics = grow(
+                target,
+                self.metric,
+                self.event,
+                half_step,
+                self.energy0,
+                self._log_uniform(),
+                self.sampler.divergence_threshold,
+                edge,
+                alive,
+                sub_draw,
+                sub_log_weight,
+                sub_rho,
+                statistics,
+            )
             if n == 0:
                 first = (momentum, velocity)
             for k in range(1, min(_trailing(n, 0), depth) + 1):  # sub-subtrees starting here
@@ -286,9 +363,10 @@ class _Tree:
                     middle = (prefix, momentum, velocity, *checkpoints[0][1:3])
                 else:  # the right half's first leaf m and the leaf m - 1 before it
                     middle = checkpoints[k - 2]
-                turned = _turned_halves(start_prefix, start_velocity, middle, sub_rho, velocity)
+                turned = turned_halves(start_prefix, start_velocity, middle, sub_rho, velocity)
                 alive = alive & ~turned
             previous = (momentum, velocity)
+        self.num_leapfrog, self.num_nonfinite, self.sum_accept, self.divergent = statistics
         self._merge(sub_rho, sub_log_weight, sub_draw, edge, start_edge, forward, alive, first)
 
     def _merge(self, sub_rho, sub_log_weight, sub_draw, edge, start_edge, forward, valid, first):
@@ -310,4 +388,5 @@ class _Tree:
         edge_p = self.momentum(start_edge)
         middle = (old_rho, *first, edge_p, velocity(edge_p))
         far_v, end_v = velocity(self.momentum(far)), velocity(self.momentum(edge))
-        self.building = valid & ~_turned_halves(0.0, far_v, middle, self.rho, end_v)
+        start = torch.zeros_like(self.rho)
+        self.building = valid & ~_turned_halves(start, far_v, middle, self.rho, end_v)

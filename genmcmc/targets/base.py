@@ -121,6 +121,8 @@ def check_provides(target: object, requires: set[str], sampler: str) -> None:
 
 
 def _check_autograd(where: str) -> None:
+    if torch.compiler.is_compiling():  # torch.compile cannot trace the mode query
+        return
     if torch.is_inference_mode_enabled():
         raise RuntimeError(
             f"{where} needs autograd for the score of a log_prob-only target, which is "

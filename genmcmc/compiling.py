@@ -1,0 +1,67 @@
+"""``torch.compile`` for the package's hot kernels, with an eager fallback.
+
+The samplers' ``compile=True`` (the leapfrog step of ``hmc``, ``nuts`` and ``chees``, the
+``mala`` step) and the renderer's ``compile=True`` (the vertex kernel) run a pure tensor
+function through :func:`compiled`. The kernels take every random number as an argument,
+drawn eagerly from the explicit generator, so a compiled chain consumes the same stream as
+an eager one and differs from it only by rounding (fused arithmetic).
+
+While a kernel runs, dynamo traces ``torch.autograd.grad`` (the score of a log_prob-only
+target, in the graph instead of a graph break) and may build up to ``RECOMPILE_LIMIT``
+graphs; both settings are restored after each call, so a user's own compiled code is left
+alone.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+__all__ = ["RECOMPILE_LIMIT", "compiled"]
+
+RECOMPILE_LIMIT = 64
+"""Graphs one kernel may build (one per target, flag combination, dtype, device and shape
+class); torch's default of 8 would send later ones back to eager."""
+
+_DYNAMO_SETTINGS = {"recompile_limit": RECOMPILE_LIMIT, "trace_autograd_ops": True}
+
+
+def compiled(fn: Callable, what: str, **options: Any) -> Callable:
+    """``fn`` through ``torch.compile(fn, **options)``, built on first use. Where compilation
+    fails (no C++ compiler for the CPU backend, no Triton for CUDA, a target dynamo cannot
+    trace) it warns once, naming ``what``, and runs ``fn`` itself from then on; an error that
+    ``fn`` raises eagerly too (a bad target, say) is raised as it is."""
+    kernel = torch.compile(fn, **options)
+    state = {"kernel": kernel}
+    config = torch._dynamo.config
+    settings = {k: v for k, v in _DYNAMO_SETTINGS.items() if hasattr(config, k)}
+
+    @functools.wraps(fn)
+    def run(*args):
+        if state["kernel"] is fn:
+            return fn(*args)
+        saved = {k: getattr(config, k) for k in settings}
+        try:
+            for k, v in settings.items():
+                setattr(config, k, v)
+            return kernel(*args)
+        except Exception as error:  # inductor raises many types; fn itself is exact
+            out = fn(*args)
+            first = str(error).splitlines()[0] if str(error) else ""
+            warnings.warn(
+                f"torch.compile of {what} failed ({type(error).__name__}: {first}); "
+                "running it eagerly",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            state["kernel"] = fn
+            return out
+        finally:
+            for k, v in saved.items():
+                setattr(config, k, v)
+
+    return run

@@ -1,0 +1,126 @@
+"""``compile=True`` of the gradient samplers (genmcmc.compiling): the same random stream as
+the eager kernels, chains equal up to rounding, and the eager fallback where compilation
+fails. Real compilations take seconds each, so they run in the slow tier."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from genmcmc.compiling import compiled
+from genmcmc.samplers import build, integrators, mala, nuts, sample
+from genmcmc.targets import Gaussian, from_log_prob
+
+COMPILED_KERNELS = (
+    integrators.compiled_leapfrog_step,
+    mala.compiled_mala_kernel,
+    nuts.compiled_grow,
+    nuts.compiled_turned_halves,
+)
+
+SAMPLERS = {
+    "hmc": {"num_steps": 4},
+    "hmc_jittered": {"num_steps": 4, "jitter_num_steps": True},
+    "nuts": {"max_tree_depth": 4},
+    "chees": {},
+    "mala": {},
+}
+
+
+def correlated_log_prob(x):
+    """A log_prob-only target (its score by autograd inside the compiled kernel)."""
+    return -0.5 * (x.square().sum(-1) + 0.8 * x[:, 0] * x[:, 1]) / 0.84
+
+
+def run(name: str, compile: bool, num_samples: int = 30):
+    """30 warm-up steps and ``num_samples`` draws of 6 float64 chains in 3-d."""
+    x0 = torch.randn(6, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    sampler = build(name.split("_")[0], compile=compile, **SAMPLERS[name])
+    target = from_log_prob(correlated_log_prob)
+    return sample(target, sampler, x0, num_samples, num_warmup=30, seed=4, progress=False)
+
+
+@pytest.fixture
+def broken_compile(monkeypatch):
+    """torch.compile that fails at the first call, as without a C++ compiler."""
+
+    def broken(fn, **options):
+        def kernel(*args):
+            raise RuntimeError("no C++ compiler")
+
+        return kernel
+
+    for make in COMPILED_KERNELS:
+        make.cache_clear()
+    monkeypatch.setattr(torch, "compile", broken)
+    yield
+    for make in COMPILED_KERNELS:
+        make.cache_clear()
+
+
+@pytest.mark.parametrize("name", SAMPLERS)
+def test_failed_compilation_warns_and_samples_eagerly_bit_for_bit(broken_compile, name):
+    with pytest.warns(RuntimeWarning, match="torch.compile of the .* failed .*no C.. compiler"):
+        fallback = run(name, compile=True)
+    eager = run(name, compile=False)
+    assert torch.equal(fallback.samples, eager.samples)
+
+
+def test_an_error_of_the_kernel_itself_is_raised_as_it_is(broken_compile):
+    def kernel(x):
+        raise ValueError("bad target")
+
+    with pytest.raises(ValueError, match="bad target"):
+        compiled(kernel, "a kernel")(torch.zeros(2))
+
+
+def test_settings_are_restored_after_a_call(broken_compile):
+    config = torch._dynamo.config
+    before = config.recompile_limit, config.trace_autograd_ops
+    with pytest.warns(RuntimeWarning, match="torch.compile of sin failed"):
+        assert torch.equal(compiled(torch.sin, "sin")(torch.zeros(3)), torch.zeros(3))
+    assert (config.recompile_limit, config.trace_autograd_ops) == before
+
+
+@pytest.mark.parametrize("name", ["hmc", "nuts", "chees", "mala"])
+def test_compile_must_be_a_bool(name):
+    with pytest.raises((TypeError, ValueError), match="compile"):
+        build(name, compile="yes")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SAMPLERS)
+def test_compiled_chains_equal_eager_ones_up_to_rounding(name):
+    """The same seed gives the same chains (float64: fused arithmetic changes the last bits
+    only), the same decisions and the same adapted step size."""
+    eager, fast = run(name, compile=False), run(name, compile=True)
+    assert torch.allclose(fast.samples, eager.samples, rtol=1e-9, atol=1e-9)
+    assert torch.allclose(fast.info["accept_prob"], eager.info["accept_prob"], atol=1e-9)
+    step = torch.as_tensor(fast.sampler.step_size), torch.as_tensor(eager.sampler.step_size)
+    assert torch.allclose(*step, rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_compiled_chains_continue_bit_for_bit():
+    whole = run("hmc", compile=True, num_samples=20)
+    first = run("hmc", compile=True, num_samples=10)
+    rest = sample(from_log_prob(correlated_log_prob), None, first, 10, progress=False)
+    assert torch.equal(torch.cat([first.samples, rest.samples]), whole.samples)
+
+
+@pytest.mark.slow
+def test_compiled_mala_on_the_torus_and_with_a_closed_form_score():
+    x0 = torch.rand(8, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    target = from_log_prob(lambda u: torch.cos(6.2831853 * u).sum(-1))
+    eager, fast = (  # no warm-up: its large trial steps make the torus map chaotic
+        sample(target, build("mala", wrap=True, step_size=0.01, compile=c), x0, 20, seed=1)
+        for c in (False, True)
+    )
+    assert torch.allclose(fast.samples, eager.samples, atol=1e-9)
+    gaussian = Gaussian(torch.zeros(3, dtype=torch.float64), torch.eye(3, dtype=torch.float64))
+    x0 = torch.randn(8, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    runs = [
+        sample(gaussian, build("mala", compile=c), x0, 20, num_warmup=20, seed=1)
+        for c in (False, True)
+    ]
+    assert torch.allclose(runs[0].samples, runs[1].samples, atol=1e-9)
