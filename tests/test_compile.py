@@ -8,11 +8,12 @@ import pytest
 import torch
 
 from genmcmc.compiling import compiled
-from genmcmc.samplers import build, integrators, mala, nuts, sample
+from genmcmc.samplers import build, hmc, integrators, mala, nuts, sample
 from genmcmc.targets import Gaussian, from_log_prob
 
 COMPILED_KERNELS = (
     integrators.compiled_leapfrog_step,
+    hmc.compiled_hmc_kernel,
     mala.compiled_mala_kernel,
     nuts.compiled_grow,
     nuts.compiled_turned_halves,

@@ -18,36 +18,53 @@ for the target read as a function on the torus (its log_prob is only evaluated o
 ``[0, 1)``; a density that jumps at a face is still sampled exactly, only with lower
 acceptance there).
 
-``compile=True`` takes every leapfrog step through ``torch.compile``
-(:func:`~genmcmc.samplers.integrators.compiled_leapfrog_step`): the same random stream,
-equal chains up to rounding, several times the steps per second on small batches once
-compiled (docs/samplers.md).
+``compile=True`` runs the transition through ``torch.compile`` (:func:`compiled_hmc_kernel`,
+its leapfrog loop unrolled; the momentum and the Metropolis uniforms are drawn eagerly from
+the generator): the same random stream, equal chains up to rounding, several times the
+transitions per second on small batches once compiled (docs/samplers.md).
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
 import torch
 from torch import Tensor
 
+from genmcmc.compiling import compiled
 from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import (
     Sampler,
     all_finite,
     metropolis,
     nonfinite_proposal,
+    per_chain,
     randn_like,
     select,
     uniform,
 )
-from genmcmc.samplers.integrators import Trajectory, leapfrog
-from genmcmc.samplers.metric import check_metric_shape, metric_of, validate_metric_fields
+from genmcmc.samplers.integrators import (
+    Trajectory,
+    compiled_leapfrog_step,
+    integrate,
+    leapfrog_step,
+)
+from genmcmc.samplers.metric import Metric, check_metric_shape, metric_of, validate_metric_fields
 from genmcmc.samplers.proposals import on_unit_torus
 from genmcmc.validation import check_bool, check_count, check_positive
 
-__all__ = ["HMC", "HMCState", "HMCInfo", "hmc_transition", "one_step_hmc"]
+__all__ = [
+    "HMC",
+    "HMCState",
+    "HMCInfo",
+    "compiled_hmc_kernel",
+    "hmc_kernel",
+    "hmc_transition",
+    "one_step_hmc",
+]
 
 
 class HMCState(NamedTuple):
@@ -88,7 +105,7 @@ class HMC(Sampler):
             the wrapped coordinates, which overstates the spread of a law that straddles a
             face (mass near 0 and near 1): use ``adapt_mass_matrix=False`` then, or when the
             law spreads over the whole torus.
-        compile: take the leapfrog steps through ``torch.compile`` (the module docstring).
+        compile: the transition through ``torch.compile`` (the module docstring).
     """
 
     step_size: float | Tensor = 0.1
@@ -139,7 +156,7 @@ class HMC(Sampler):
                 1, self.num_steps + 1, (x.shape[0],), generator=generator, device=x.device
             )
         return hmc_transition(
-            self, state, target, generator, self.num_steps, steps, wrap=self.wrap
+            self, state, target, generator, self.num_steps, steps, wrap=self.wrap, unroll=True
         )[:2]
 
     def heuristic_kernel(self) -> HMC:
@@ -176,32 +193,55 @@ def hmc_transition(
     num_steps: int,
     steps_per_chain: Tensor | None = None,
     wrap: bool = False,
+    unroll: bool = False,
 ) -> tuple[HMCState, HMCInfo, Trajectory]:
     """One HMC transition of ``num_steps`` leapfrog steps (``steps_per_chain [C]`` stops each
     chain after its own number; ``wrap``: on the unit torus) with the sampler's
-    ``step_size``, metric and ``divergence_threshold``: the new state, its Info and the
-    trajectory's end (accepted or not). ``hmc`` and ``chees`` share it."""
+    ``step_size``, metric, ``divergence_threshold`` and ``compile``: the new state, its Info
+    and the trajectory's end (accepted or not). ``hmc`` and ``chees`` share it; with
+    ``unroll`` (``hmc``'s fixed ``num_steps``) a compiled transition is one graph
+    (:func:`compiled_hmc_kernel`), otherwise its leapfrog steps are compiled one by one."""
     x = state.position
-    metric = metric_of(sampler, x)
-    momentum = metric.momentum(randn_like(x, generator))
-    end = leapfrog(
-        target,
-        x,
-        momentum,
-        state.score,
-        sampler.step_size,
-        metric,
-        num_steps,
-        steps_per_chain,
-        wrap,
-        sampler.compile,
+    noise, u = randn_like(x, generator), uniform(state.log_prob, generator)
+    eps = per_chain(sampler.step_size, x)
+    kernel, step = hmc_kernel, leapfrog_step
+    if sampler.compile:  # a tensor step size: a float would be baked into the graph
+        eps = torch.as_tensor(eps, dtype=x.dtype, device=x.device)
+        if unroll:
+            kernel = compiled_hmc_kernel()
+        else:
+            step = compiled_leapfrog_step()
+    metric, threshold = metric_of(sampler, x), sampler.divergence_threshold
+    args = (state, noise, u, eps, metric, num_steps, steps_per_chain, wrap, threshold)
+    return kernel(step, target, *args)
+
+
+def hmc_kernel(
+    step,
+    target: object,
+    state: HMCState,
+    noise: Tensor,
+    u: Tensor,
+    eps: float | Tensor,
+    metric: Metric,
+    num_steps: int,
+    steps_per_chain: Tensor | None,
+    wrap: bool,
+    divergence_threshold: float,
+) -> tuple[HMCState, HMCInfo, Trajectory]:
+    """:func:`hmc_transition` from standard normal ``noise [C, *event]`` (the momentum's)
+    and the Metropolis test's uniforms ``u [C]``, with leapfrog steps ``step``."""
+    x = state.position
+    momentum = metric.momentum(noise)
+    end = integrate(
+        step, target, x, momentum, state.score, eps, metric, num_steps, steps_per_chain, wrap
     )
     energy_start = -state.log_prob + metric.kinetic_energy(momentum)
     energy_end = -end.log_prob + metric.kinetic_energy(end.momentum)
     energy_error = energy_end - energy_start
     nonfinite = nonfinite_proposal(end.log_prob, end.score) | ~all_finite(end.position)
-    divergent = ~torch.isfinite(energy_error) | (energy_error > sampler.divergence_threshold)
-    accept_prob, accepted = metropolis(-energy_error, uniform(energy_error, generator), nonfinite)
+    divergent = ~torch.isfinite(energy_error) | (energy_error > divergence_threshold)
+    accept_prob, accepted = metropolis(-energy_error, u, nonfinite)
     new_state = HMCState(
         select(accepted, end.position, x),
         torch.where(accepted, end.log_prob, state.log_prob),
@@ -219,3 +259,16 @@ def hmc_transition(
         steps_per_chain,
     )
     return new_state, info, end
+
+
+UNROLLED = {"realize_opcount_threshold": 8, "realize_cpu_opcount_threshold": 8}
+"""Inductor options of :func:`compiled_hmc_kernel`: store intermediate values every few
+operations (inlining the unrolled trajectory into each later step makes compilation time
+grow exponentially with the number of steps)."""
+
+
+@functools.cache
+def compiled_hmc_kernel() -> Callable:
+    """:func:`hmc_kernel` through :func:`~genmcmc.compiling.compiled`: the whole transition,
+    its leapfrog loop unrolled, as one graph per ``num_steps``."""
+    return compiled(hmc_kernel, "the HMC transition", options=UNROLLED)

@@ -10,8 +10,8 @@ With ``wrap=True`` the position lives on the unit torus ``[0, 1)^event`` and the
 the torus, so the map stays volume-preserving and time-reversible for a target read as a
 function on the torus.
 
-``compile=True`` runs each step through ``torch.compile`` (:func:`compiled_leapfrog_step`):
-one fused kernel of the kicks, the drift and the target's log_prob and score.
+:func:`compiled_leapfrog_step` is one step through ``torch.compile``: one fused kernel of
+the kicks, the drift and the target's log_prob and score (the samplers' ``compile=True``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
-import torch
 from torch import Tensor
 
 from genmcmc.compiling import compiled
@@ -29,7 +28,7 @@ from genmcmc.samplers.metric import Metric
 from genmcmc.samplers.proposals import wrap_unit
 from genmcmc.targets.base import log_prob_and_score
 
-__all__ = ["leapfrog", "leapfrog_step", "compiled_leapfrog_step", "Trajectory"]
+__all__ = ["leapfrog", "integrate", "leapfrog_step", "compiled_leapfrog_step", "Trajectory"]
 
 
 class Trajectory(NamedTuple):
@@ -49,7 +48,6 @@ def leapfrog(
     num_steps: int,
     steps_per_chain: Tensor | None = None,
     wrap: bool = False,
-    compile: bool = False,
 ) -> Trajectory:
     """Integrate ``num_steps`` leapfrog steps from ``(position, momentum)``.
 
@@ -57,15 +55,17 @@ def leapfrog(
     ``[C]`` tensor (a negative entry integrates that chain backward in time).
     ``steps_per_chain [C]`` (each in ``1..num_steps``) stops chain ``c`` after its own number
     of steps; the other chains go on. ``wrap=True`` wraps every position update onto
-    ``[0, 1)``; ``compile=True`` takes each step with :func:`compiled_leapfrog_step`. Costs
-    ``num_steps`` batched log_prob + score evaluations.
+    ``[0, 1)``. Costs ``num_steps`` batched log_prob + score evaluations.
     """
     eps = per_chain(step_size, position)
-    step = leapfrog_step
-    if compile:  # a tensor step size: a float would be baked into the graph
-        eps = torch.as_tensor(eps, dtype=position.dtype, device=position.device)
-        step = compiled_leapfrog_step()
-    x, p, s, lp = position, momentum, score, None
+    args = (target, position, momentum, score, eps, metric, num_steps, steps_per_chain, wrap)
+    return integrate(leapfrog_step, *args)
+
+
+def integrate(step, target, x, p, s, eps, metric, num_steps, steps_per_chain, wrap) -> Trajectory:
+    """:func:`leapfrog`'s loop of ``num_steps`` calls of ``step`` (:func:`leapfrog_step` or
+    :func:`compiled_leapfrog_step`); ``eps`` broadcast against ``x``."""
+    lp = None
     for i in range(num_steps):
         x_new, p_new, s_new, lp_new = step(target, x, p, s, eps, metric, wrap)
         if steps_per_chain is None or i == 0:
