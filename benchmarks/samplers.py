@@ -372,8 +372,11 @@ PEER_SETTINGS = {  # name: (full run, --quick)
 PYRO_REPEATS = 1  # Pyro runs its chains one after another in Python: ~100x slower per chain
 GENMCMC_RUNS = {  # label: (registry name, parameters)
     "genmcmc nuts": ("nuts", {}),
+    "genmcmc nuts, compiled": ("nuts", {"compile": True}),
     "genmcmc chees": ("chees", {}),
+    "genmcmc chees, compiled": ("chees", {"compile": True}),
     "genmcmc hmc (10 steps)": ("hmc", {"num_steps": 10}),
+    "genmcmc hmc (10 steps), compiled": ("hmc", {"num_steps": 10, "compile": True}),
 }
 PEER_RUNS = {  # label: (peers.RUNNERS key, kwargs)
     "numpyro nuts": ("numpyro_nuts", {}),
@@ -394,6 +397,11 @@ def run_genmcmc(
 
     x0 = torch.from_numpy(initial_positions(chains, target.dim, 0))
     density = from_log_prob(target.torch_log_density())
+    first_call = None
+    if params.get("compile"):  # torch.compile on a short untimed run, as JAX's jit is excluded
+        start = time.perf_counter()
+        sample(density, build(name, **params), x0, 10, num_warmup=50, seed=0, progress=False)
+        first_call = time.perf_counter() - start
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -410,6 +418,7 @@ def run_genmcmc(
         "accept": float(run.info["accept_prob"].mean()),
         "divergences": int(run.info["divergent"].sum()),
         "step_size": float(torch.as_tensor(run.sampler.step_size).double().mean()),
+        "first_call_s": first_call,
     }
 
 
@@ -420,7 +429,7 @@ def peer_section(cfg) -> list[str]:
 
     peers.REPEATS = cfg.repeats
     chains, warmup, draws = cfg.chains, cfg.warmup, cfg.draws
-    rows, ratios = [], []
+    rows, ratios, first_calls = [], [], []
     for target in peers.targets():
         results = {}
         for label, (name, params) in GENMCMC_RUNS.items():
@@ -430,6 +439,8 @@ def peer_section(cfg) -> list[str]:
                     name, params, target, chains, warmup, draws, cfg.repeats
                 )
             results[label]["load"] = load_cell(timed.record())
+            if results[label]["first_call_s"] is not None:
+                first_calls.append(f"{target.name} {label} {results[label]['first_call_s']:.0f} s")
         for label, (key, kwargs) in PEER_RUNS.items():
             print(time.strftime("%X"), target.name, label, file=sys.stderr)
             pyro = key.startswith("pyro")
@@ -494,7 +505,9 @@ def peer_section(cfg) -> list[str]:
         f"median of {cfg.repeats} identical seeded runs (warm-up + sampling, JAX's compilation "
         f"excluded; Pyro: {PYRO_REPEATS} run), `peers.py` and `run_genmcmc` say how. ESS/grad: "
         "min ESS over the gradient evaluations of all chains, warm-up included (each chain's "
-        f"own count). Versions: {versions}."
+        "own count). *compiled*: `compile=True` (docs/samplers.md), timed after one short "
+        "untimed run (50 + 10 steps) that compiles, as JAX's compilation is excluded; that "
+        f"first run took {', '.join(first_calls)}. Versions: {versions}."
     )
     header = "target|sampler|chains|seconds|min ESS|min ESS/s|min ESS/grad|accept|divergent|"
     header += "step size|load start → end|other cores"
@@ -520,28 +533,28 @@ def mala_vs_blackjax(cfg) -> list[str]:
     step_size = fixed_params("mala", d)["step_size"]
     target = from_log_prob(std_normal_log_prob)
     mala = build("mala", step_size=step_size)
+    compiled = build("mala", step_size=step_size, compile=True)
     x = start_state(c, d, torch.device("cpu"))
+    sample(target, compiled, x, 2, progress=False, store=False)  # compiles
     rows = []
     for repeat in range(cfg.repeats):
         ours = sample(target, mala, x, n, progress=False, seed=repeat, store=False)
+        fast = sample(target, compiled, x, n, progress=False, seed=repeat, store=False)
         theirs = peers.blackjax_mala_throughput(c, d, step_size, n, seed=repeat)
-        rows.append(
-            [
-                repeat + 1,
-                rate(c * n / ours.wall_time),
-                rate(theirs["chain_steps_per_s"]),
-                f"{c * n / ours.wall_time / theirs['chain_steps_per_s']:.2f}x",
-            ]
-        )
-    ratios = sorted(float(r[3][:-1]) for r in rows)
+        rates = [c * n / ours.wall_time, c * n / fast.wall_time, theirs["chain_steps_per_s"]]
+        ratios = [f"{r / rates[2]:.2f}x" for r in rates[:2]]
+        rows.append([repeat + 1, *map(rate, rates), *ratios])
+    median = [sorted(float(r[k][:-1]) for r in rows)[len(rows) // 2] for k in (4, 5)]
     text = (
         f"C = {c}, d = {d}, float32, N(0, I) by its log density (autograd / jax.grad), step size "
         f"{step_size}, {n} steps per run, no draws stored (genmcmc: `sample(..., store=False)`, "
-        "`Chains.wall_time`; BlackJAX: a compiled `lax.scan` of vmapped `blackjax.mala` steps, "
+        "`Chains.wall_time`, eager and `compile=True` after a 2-step call that compiles; "
+        "BlackJAX: a compiled `lax.scan` of vmapped `blackjax.mala` steps, "
         f"`peers.blackjax_mala_throughput`), alternating, {cfg.repeats} runs each. **Median "
-        f"ratio {ratios[len(ratios) // 2]:.2f}x** (goal ≥ 1.0x). Load average after: {loadavg()}."
+        f"ratio {median[0]:.2f}x eager, {median[1]:.2f}x compiled** (goal ≥ 1.0x). Load "
+        f"average after: {loadavg()}."
     )
-    header = "run|genmcmc chain-steps/s|BlackJAX chain-steps/s|ratio"
+    header = "run|genmcmc chain-steps/s|compiled|BlackJAX chain-steps/s|ratio|compiled ratio"
     return section("### MALA throughput against BlackJAX", text, header, rows)
 
 
