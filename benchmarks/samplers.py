@@ -220,6 +220,7 @@ def mala_overhead(cfg, device) -> list[str]:
     c, d, n = 4096, 100, cfg.overhead_calls
     x = start_state(c, d, device)
     mala = build("mala", **fixed_params("mala", d))
+    compiled = mala.replace(compile=True)
     generator = torch.Generator(device).manual_seed(0)
     items = []
     for target in TARGETS.values():
@@ -228,8 +229,8 @@ def mala_overhead(cfg, device) -> list[str]:
         def step(target=target, state=state):
             state[0] = mala.step(state[0], target, generator)[0]
 
-        def per_step(store, target=target):
-            return sample(target, mala, x, n, progress=False, store=store).wall_time / n
+        def per_step(store, target=target, sampler=mala):
+            return sample(target, sampler, x, n, progress=False, store=store).wall_time / n
 
         loops = [
             lambda target=target: log_prob_and_score(target, x),
@@ -238,17 +239,19 @@ def mala_overhead(cfg, device) -> list[str]:
         ]
         items += [lambda f=f: timed(lambda: [f() for _ in range(n)], device) / n for f in loops]
         items += [functools.partial(per_step, True), functools.partial(per_step, False)]
-    for item in items:  # untimed warm-up
+        items.append(functools.partial(per_step, False, sampler=compiled))
+    for item in items:  # untimed warm-up (compiles)
         item()
     times, how = best_times(items, cfg.repeats, cfg.budget_s, "mala")
-    best = {title: times[5 * i : 5 * i + 5] for i, title in enumerate(TARGETS)}
+    best = {title: times[6 * i : 6 * i + 6] for i, title in enumerate(TARGETS)}
     rows = []
     labels = "bare `log_prob_and_score(target, x)`|one `torch.randn` of the state's shape|"
     labels += "`MALA.step` alone (chained, no driver)|`sample()` per step, store=True|"
-    for i, label in enumerate((labels + "`sample()` per step, store=False").split("|")):
+    labels += "`sample()` per step, store=False|`sample()` per step, store=False, compile=True"
+    for i, label in enumerate(labels.split("|")):
         cells = [(f"{b[i] * 1e3:.3f}", f"{b[i] / b[0]:.2f}x") for b in best.values()]
         rows.append([label, *(cell for pair in cells for cell in pair)])
-    bare, noise, step, stored, unstored = best[AUTOGRAD]
+    bare, noise, step, stored, unstored, fast = best[AUTOGRAD]
     other = best[CLOSED_FORM][3] / best[CLOSED_FORM][0]
     text = (
         f"C = {c}, d = {d}, float32, N(0, I), step size {mala.step_size}, device `{device}`. "
@@ -256,7 +259,8 @@ def mala_overhead(cfg, device) -> list[str]:
         f"`Chains.wall_time`; one untimed call, then the {how}. Load average after: "
         f"{loadavg()}.\n\n"
         f"**Goal <= 1.5x. Measured: {stored / bare:.2f}x** (`sample()` MALA per step / bare "
-        f"evaluation, {AUTOGRAD}; {CLOSED_FORM}: {other:.2f}x)."
+        f"evaluation, {AUTOGRAD}; {CLOSED_FORM}: {other:.2f}x; with `compile=True` "
+        f"(after an untimed call that compiles) {fast / bare:.2f}x)."
     )
     header = "what|" + "|".join(f"{title}: best ms|/ bare" for title in TARGETS)
     return section("## 3. MALA overhead over one bare evaluation", text, header, rows) + [

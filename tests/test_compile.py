@@ -4,6 +4,8 @@ fails. Real compilations take seconds each, so they run in the slow tier."""
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
 import torch
 
@@ -125,3 +127,18 @@ def test_compiled_mala_on_the_torus_and_with_a_closed_form_score():
         for c in (False, True)
     ]
     assert torch.allclose(runs[0].samples, runs[1].samples, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["hmc", "nuts", "chees", "mala"])
+def test_compiled_kernels_take_a_new_metric_without_falling_back(name):
+    """A run that adapted the metric, then a fresh one at the identity: the kernels' graphs
+    are guarded on the metric (every Metric has the same attributes), never failing over to
+    eager (a RuntimeWarning is an error here)."""
+    x0 = torch.randn(8, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    target = from_log_prob(correlated_log_prob)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for num_warmup in (40, 10):
+            sampler = build(name, compile=True)
+            sample(target, sampler, x0, 5, num_warmup=num_warmup, seed=0, progress=False)

@@ -84,6 +84,8 @@ class Metric:
     def __init__(self, inverse_mass_matrix: Tensor | None, metric: str, like: Tensor):
         self.dense = metric == "dense" and inverse_mass_matrix is not None
         self.identity = inverse_mass_matrix is None
+        # every metric has the same attributes (a compiled kernel's guards read them)
+        self.inverse = self.sqrt = self.cholesky = None
         if self.identity:
             return
         m = inverse_mass_matrix.to(device=like.device, dtype=like.dtype)

@@ -120,8 +120,11 @@ def check_provides(target: object, requires: set[str], sampler: str) -> None:
         )
 
 
+_is_compiling = getattr(torch.compiler, "is_compiling", lambda: False)  # torch >= 2.3
+
+
 def _check_autograd(where: str) -> None:
-    if torch.compiler.is_compiling():  # torch.compile cannot trace the mode query
+    if _is_compiling():  # torch.compile cannot trace the mode query
         return
     if torch.is_inference_mode_enabled():
         raise RuntimeError(
