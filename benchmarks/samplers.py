@@ -67,7 +67,10 @@ TARGETS = {  # N(0, I): score by autograd, or in closed form
 
 
 def fixed_params(name: str, d: int) -> dict:
-    """Reasonable non-adapted parameters on N(0, I_d)."""
+    """Reasonable non-adapted parameters on N(0, I_d) (``compose``: a random mixture of those
+    ``mh`` and ``mala`` kernels)."""
+    if name == "compose":
+        return {"kernels": (build("mh", **fixed_params("mh", d)), MALA(**fixed_params("mala", d)))}
     return {
         "mh": {"scale": round(2.38 / math.sqrt(d), 4)},
         "ula": {"step_size": 0.05},
@@ -334,8 +337,9 @@ def sync_section(device) -> tuple[list[str], list[str]]:
     for label, make in makers.items():
         init, quiet, quiet_at, after = loop_syncs(make(), False, device)
         _, shown, shown_at, _ = loop_syncs(make(), True, device)  # a fresh sampler: no caches
-        # NUTS asks once per doubling whether a chain still builds: <= max_tree_depth a step
-        allowed = 100 * make().max_tree_depth if label == "nuts" else 0
+        # NUTS asks once per doubling whether a chain still builds: <= max_tree_depth a step;
+        # compose's random order reads the kernel it drew: one a step (docs/samplers.md)
+        allowed = {"nuts": 100 * make().max_tree_depth, "compose": 100}.get(label, 0)
         if label == control:
             ok, check = quiet >= 100, "detected" if quiet >= 100 else "FAIL: not detected"
         elif make().adjusted:
@@ -355,7 +359,8 @@ def sync_section(device) -> tuple[list[str], list[str]]:
         "per-chain gradient counts of `nuts` and `chees` are read then). "
         f"REFRESH_EVERY = {REFRESH_EVERY}. An "
         "adjusted sampler syncing in the loop with progress=False fails the run (NUTS: more "
-        "than one sync per doubling, `max_tree_depth` per transition), as does a "
+        "than one sync per doubling, `max_tree_depth` per transition; `compose` in random "
+        "order: more than one per transition, the drawn kernel's index), as does a "
         "missed negative control (a MALA that calls `float()` on its acceptance every step). "
         "On the CPU these are candidate syncs: a tensor that stays on the host under CUDA "
         "does not synchronise there."
