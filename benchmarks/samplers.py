@@ -339,7 +339,7 @@ def sync_section(device) -> tuple[list[str], list[str]]:
         _, shown, shown_at, _ = loop_syncs(make(), True, device)  # a fresh sampler: no caches
         # NUTS asks once per doubling whether a chain still builds: <= max_tree_depth a step;
         # compose's random order reads the kernel it drew: one a step (docs/samplers.md)
-        allowed = {"nuts": 100 * make().max_tree_depth, "compose": 100}.get(label, 0)
+        allowed = 100 * make().max_tree_depth if label == "nuts" else 100 * (label == "compose")
         if label == control:
             ok, check = quiet >= 100, "detected" if quiet >= 100 else "FAIL: not detected"
         elif make().adjusted:
