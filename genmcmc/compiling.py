@@ -1,10 +1,11 @@
 """``torch.compile`` for the package's hot kernels, with an eager fallback.
 
-The samplers' ``compile=True`` (the leapfrog step of ``hmc``, ``nuts`` and ``chees``, the
-``mala`` step) and the renderer's ``compile=True`` (the vertex kernel) run a pure tensor
-function through :func:`compiled`. The kernels take every random number as an argument,
-drawn eagerly from the explicit generator, so a compiled chain consumes the same stream as
-an eager one and differs from it only by rounding (fused arithmetic).
+The samplers' ``compile=True`` (``hmc``'s transition, ``chees``'s leapfrog step, ``nuts``'s
+leaf and U-turn check, the ``mala`` step) and the renderer's ``compile=True`` (the vertex
+kernel) run a pure tensor function through :func:`compiled`. The kernels take every random
+number as an argument, drawn eagerly from the explicit generator, so a compiled chain
+consumes the same stream as an eager one and differs from it only by rounding (fused
+arithmetic).
 
 While a kernel runs, dynamo traces ``torch.autograd.grad`` (the score of a log_prob-only
 target, in the graph instead of a graph break) and may build up to ``RECOMPILE_LIMIT``

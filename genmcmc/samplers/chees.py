@@ -91,7 +91,8 @@ class ChEES(Sampler):
         target_accept: goal of the harmonic-mean acceptance (0.651).
         learning_rate: Adam's rate on log T.
         divergence_threshold: energy error beyond which a transition is divergent.
-        compile: take the leapfrog steps through ``torch.compile``, as ``hmc``'s.
+        compile: take each leapfrog step through ``torch.compile`` (its number of steps
+            changes every transition, so not the whole transition as ``hmc``).
     """
 
     step_size: float | Tensor = 0.1

@@ -87,7 +87,7 @@ class NUTS(Sampler):
             ``hmc``'s.
         divergence_threshold: energy error beyond which a leaf is divergent (Stan's 1000).
         compile: take each leaf (leapfrog step, log_prob and score, weights, progressive
-            draw) through ``torch.compile``, as ``hmc``'s leapfrog steps.
+            draw) and each U-turn check through ``torch.compile`` (docs/samplers.md).
     """
 
     step_size: float | Tensor = 0.1
@@ -197,7 +197,7 @@ def grow_subtree(
     alive: Tensor,
     sub_draw: Tensor,
     sub_log_weight: Tensor,
-    sub_rho: Tensor | float,
+    sub_rho: Tensor,
     statistics: tuple[Tensor, Tensor, Tensor, Tensor],
 ):
     """A subtree's next leaf, for the chains still ``alive``: the new edge, ``alive`` (not
