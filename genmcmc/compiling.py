@@ -8,9 +8,13 @@ consumes the same stream as an eager one and differs from it only by rounding (f
 arithmetic).
 
 While a kernel runs, dynamo traces ``torch.autograd.grad`` (the score of a log_prob-only
-target, in the graph instead of a graph break) and may build up to ``RECOMPILE_LIMIT``
-graphs; both settings are restored after each call, so a user's own compiled code is left
-alone.
+target, in the graph instead of a graph break), captures the scalar reads that inductor's
+lowering of :func:`scan` makes, and may build up to ``RECOMPILE_LIMIT`` graphs; the
+settings are restored after each call, so a user's own compiled code is left alone.
+
+:func:`scan` is the loop of several transitions in one compiled call (``hmc``'s
+``compile=True``): torch's ``scan`` operator while dynamo traces, a plain Python loop
+otherwise (the eager fallback).
 """
 
 from __future__ import annotations
@@ -21,14 +25,21 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
+from torch.utils._pytree import tree_flatten, tree_map, tree_unflatten
 
-__all__ = ["RECOMPILE_LIMIT", "compiled"]
+__all__ = ["RECOMPILE_LIMIT", "compiled", "is_compiling", "scan"]
 
 RECOMPILE_LIMIT = 64
 """Graphs one kernel may build (one per target, flag combination, dtype, device and shape
 class); torch's default of 8 would send later ones back to eager."""
 
-_DYNAMO_SETTINGS = {"recompile_limit": RECOMPILE_LIMIT, "trace_autograd_ops": True}
+_DYNAMO_SETTINGS = {
+    "recompile_limit": RECOMPILE_LIMIT,
+    "trace_autograd_ops": True,
+    "capture_scalar_outputs": True,
+}
+
+is_compiling = getattr(torch.compiler, "is_compiling", lambda: False)  # torch >= 2.3
 
 
 def compiled(fn: Callable, what: str, **options: Any) -> Callable:
@@ -66,3 +77,22 @@ def compiled(fn: Callable, what: str, **options: Any) -> Callable:
                 setattr(config, k, v)
 
     return run
+
+
+def scan(body: Callable, carry: Any, xs: Any) -> tuple[Any, Any]:
+    """``carry, y_k = body(carry, xs[k])`` for ``k = 0 .. K−1`` (``xs``: a pytree of
+    ``[K, ...]`` tensors): the final carry and the ``y_k`` stacked to ``[K, ...]``.
+
+    While dynamo traces, torch's ``scan`` operator: the loop stays one graph whatever K is
+    (``body`` must not return its inputs unchanged: clone them). Otherwise a Python loop.
+    """
+    if is_compiling():
+        from torch._higher_order_ops.scan import scan as torch_scan
+
+        return torch_scan(body, carry, xs)
+    leaves, spec = tree_flatten(xs)
+    ys = []
+    for k in range(leaves[0].shape[0]):
+        carry, y = body(carry, tree_unflatten([x[k] for x in leaves], spec))
+        ys.append(y)
+    return carry, tree_map(lambda *y: torch.stack(y), *ys)

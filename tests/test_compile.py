@@ -16,6 +16,7 @@ from genmcmc.targets import Gaussian, from_log_prob
 COMPILED_KERNELS = (
     integrators.compiled_leapfrog_step,
     hmc.compiled_hmc_kernel,
+    hmc.compiled_hmc_scan,
     mala.compiled_mala_kernel,
     nuts.compiled_grow,
     nuts.compiled_turned_halves,
@@ -69,6 +70,55 @@ def test_failed_compilation_warns_and_samples_eagerly_bit_for_bit(broken_compile
     assert torch.equal(fallback.samples, eager.samples)
 
 
+@pytest.mark.parametrize(
+    "params, options",
+    [
+        ({}, {"thin": 3}),
+        ({"metric": "dense", "jitter_num_steps": True}, {"store": False}),
+        ({"per_chain_step_size": True}, {"store_info": False}),
+        ({"adapt_mass_matrix": False}, {}),
+        ({"adapt_step_size": False, "adapt_mass_matrix": False}, {"thin": 2}),
+    ],
+)
+def test_scanned_runs_equal_step_by_step_ones_bit_for_bit(broken_compile, params, options):
+    """hmc's compile=True runs its transitions through HMC.scan (here its eager loop): the
+    warm-up's segments, streamed adaptation, thinning and storage give what sample()'s
+    step-by-step loop gives, draw for draw."""
+    x0 = torch.randn(6, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    target = from_log_prob(correlated_log_prob)
+    runs = []
+    for compile in (True, False):
+        sampler = build("hmc", num_steps=3, compile=compile, **params)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            runs.append(
+                sample(target, sampler, x0, 40, num_warmup=160, seed=2, progress=False, **options)
+            )
+    scanned, stepped = runs
+    assert scanned.num_grad_evals == stepped.num_grad_evals
+    if options.get("store", True):
+        assert torch.equal(scanned.samples, stepped.samples)
+    assert torch.equal(scanned.state.position, stepped.state.position)
+    assert scanned.info.keys() == stepped.info.keys()
+    for key, value in stepped.info.items():
+        assert torch.equal(scanned.info[key], value), key
+    step = torch.as_tensor(scanned.sampler.step_size), torch.as_tensor(stepped.sampler.step_size)
+    assert torch.equal(*step)
+    assert scanned.sampler.inverse_mass_matrix is not None or not params.get("metric")
+
+
+def test_sample_routes_compiled_hmc_through_scan_unless_a_callback_needs_each_step(
+    broken_compile,
+):
+    x0 = torch.randn(6, 3, dtype=torch.float64)
+    sampler = build("hmc", compile=True)
+    with pytest.warns(RuntimeWarning, match="of the HMC transition failed") as caught:
+        sample(correlated_log_prob, sampler, x0, 3, callback=lambda *_: None, progress=False)
+    assert len(caught) == 1
+    with pytest.warns(RuntimeWarning, match="of the HMC transitions failed"):
+        sample(correlated_log_prob, sampler, x0, 3, progress=False)
+
+
 def test_an_error_of_the_kernel_itself_is_raised_as_it_is(broken_compile):
     def kernel(x):
         raise ValueError("bad target")
@@ -79,10 +129,11 @@ def test_an_error_of_the_kernel_itself_is_raised_as_it_is(broken_compile):
 
 def test_settings_are_restored_after_a_call(broken_compile):
     config = torch._dynamo.config
-    before = config.recompile_limit, config.trace_autograd_ops
+    names = ("recompile_limit", "trace_autograd_ops", "capture_scalar_outputs")
+    before = [getattr(config, name) for name in names]
     with pytest.warns(RuntimeWarning, match="torch.compile of sin failed"):
         assert torch.equal(compiled(torch.sin, "sin")(torch.zeros(3)), torch.zeros(3))
-    assert (config.recompile_limit, config.trace_autograd_ops) == before
+    assert [getattr(config, name) for name in names] == before
 
 
 @pytest.mark.parametrize("name", ["hmc", "nuts", "chees", "mala"])
@@ -95,8 +146,12 @@ def test_compile_must_be_a_bool(name):
 @pytest.mark.parametrize("name", SAMPLERS)
 def test_compiled_chains_equal_eager_ones_up_to_rounding(name):
     """The same seed gives the same chains (float64: fused arithmetic changes the last bits
-    only), the same decisions and the same adapted step size."""
-    eager, fast = run(name, compile=False), run(name, compile=True)
+    only), the same decisions and the same adapted step size; no kernel falls back to eager
+    (a RuntimeWarning is an error here)."""
+    eager = run(name, compile=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        fast = run(name, compile=True)
     assert torch.allclose(fast.samples, eager.samples, rtol=1e-9, atol=1e-9)
     assert torch.allclose(fast.info["accept_prob"], eager.info["accept_prob"], atol=1e-9)
     step = torch.as_tensor(fast.sampler.step_size), torch.as_tensor(eager.sampler.step_size)

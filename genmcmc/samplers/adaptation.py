@@ -18,13 +18,20 @@ once per metric window, synchronises with the host.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
 __all__ = [
     "DualAveraging",
+    "DualAveragingState",
+    "dual_averaging_schedule",
+    "dual_averaging_update",
     "Welford",
+    "WelfordState",
+    "welford_schedule",
+    "welford_update",
     "slow_windows",
     "regularized_covariance",
     "step_size_heuristic",
@@ -38,8 +45,51 @@ T0 = 10.0  # iteration offset that damps early iterations
 KAPPA = 0.75  # decay of the averaging weight
 
 
+class DualAveragingState(NamedTuple):
+    """Nesterov dual averaging of ``log ε``: 0-d tensors (pooled) or ``[C]`` (per chain)."""
+
+    mu: Tensor  # log(10 ε₀): the point the iterates shrink toward (Stan's bias to larger ε)
+    log_step: Tensor  # log ε of the next step
+    log_step_avg: Tensor  # weighted average of log ε: the step size frozen after warm-up
+    h_avg: Tensor  # running average of target_accept − acceptance
+    count: int | None  # updates since the (re)start; None inside a compiled loop
+
+
+def dual_averaging_schedule(t: int) -> tuple[float, float, float, float, float]:
+    """The coefficients of update ``t`` (1, 2, …): ``(η, 1 − η, √t / γ, w, 1 − w)`` with
+    ``η = 1 / (t + t₀)`` and ``w = t^−κ``."""
+    eta, weight = 1.0 / (t + T0), t ** (-KAPPA)
+    return eta, 1.0 - eta, math.sqrt(t) / GAMMA, weight, 1.0 - weight
+
+
+def dual_averaging_update(
+    state: DualAveragingState,
+    accept: Tensor,
+    target_accept: float,
+    schedule: Tensor | None = None,
+) -> DualAveragingState:
+    """One update with the acceptance ``accept [C]`` (NaN counts as 0; averaged over the
+    chains when the state is pooled). The next step size is ``exp(log_step)``.
+
+    ``schedule``: the update's :func:`dual_averaging_schedule` as a ``[5]`` tensor (a
+    compiled loop takes them as inputs, computed on the host as eager updates compute them,
+    so both give the same values); by default from ``state.count``."""
+    count = state.count
+    if schedule is None:
+        count += 1
+        schedule = dual_averaging_schedule(count)
+    eta, keep, root_t, weight, keep_avg = schedule
+    accept = torch.nan_to_num(accept.to(state.log_step.dtype), nan=0.0)
+    accept = accept.mean() if state.log_step.ndim == 0 else accept
+    h_avg = keep * state.h_avg + eta * (target_accept - accept)
+    log_step = state.mu - root_t * h_avg
+    log_step_avg = weight * log_step + keep_avg * state.log_step_avg
+    return DualAveragingState(state.mu, log_step, log_step_avg, h_avg, count)
+
+
 class DualAveraging:
-    """Dual averaging of ``log(step)`` so that the acceptance reaches ``target_accept``.
+    """Dual averaging of ``log(step)`` so that the acceptance reaches ``target_accept``
+    (its :class:`DualAveragingState` in ``state``).
 
     Pooled (``per_chain=False``): the acceptance fed to :meth:`update` is averaged over
     chains and one step size (a 0-d tensor) is shared. Per chain: one dual-averaging state
@@ -61,69 +111,94 @@ class DualAveraging:
         """Start again from ``step`` (Stan does this after each metric window)."""
         step = torch.as_tensor(step, device=self.device, dtype=self.dtype)
         step = step.expand(self.num_chains).clone() if self.per_chain else step.mean()
-        self.mu = torch.log(10.0 * step)  # bias toward larger steps, as Stan
-        self.log_step = torch.log(step)
-        self.log_step_avg = torch.zeros_like(step)
-        self.h_avg = torch.zeros_like(step)
-        self.count = 0
+        log_step_avg, h_avg = torch.zeros_like(step), torch.zeros_like(step)
+        self.state = DualAveragingState(
+            torch.log(10.0 * step), torch.log(step), log_step_avg, h_avg, 0
+        )
+
+    @property
+    def count(self) -> int:
+        return self.state.count
 
     def update(self, accept: Tensor) -> Tensor:
         """Feed one step's acceptance ``[C]`` (NaN counts as 0); return the next step size."""
-        self.count += 1
-        t = self.count
-        eta = 1.0 / (t + T0)
-        accept = torch.nan_to_num(accept.to(self.dtype), nan=0.0)
-        accept = accept if self.per_chain else accept.mean()
-        self.h_avg = (1.0 - eta) * self.h_avg + eta * (self.target_accept - accept)
-        self.log_step = self.mu - math.sqrt(t) / GAMMA * self.h_avg
-        weight = t ** (-KAPPA)
-        self.log_step_avg = weight * self.log_step + (1.0 - weight) * self.log_step_avg
-        return self.log_step.exp()
+        self.state = dual_averaging_update(self.state, accept, self.target_accept)
+        return self.state.log_step.exp()
 
     def final(self, fallback: float | Tensor) -> float | Tensor:
         """The averaged step size to freeze after warm-up: a float (pooled) or ``[C]``.
         Where it is not finite (a warm-up that never accepted), ``fallback``."""
-        step = self.log_step_avg.exp() if self.count else self.log_step.exp()
+        state = self.state
+        step = state.log_step_avg.exp() if state.count else state.log_step.exp()
         fallback = torch.as_tensor(fallback, device=self.device, dtype=self.dtype)
         fallback = fallback if self.per_chain else fallback.mean()
         step = torch.where(torch.isfinite(step) & (step > 0), step, fallback)
         return step if self.per_chain else float(step)
 
 
+class WelfordState(NamedTuple):
+    """Running moments of the draws pooled over chains and steps."""
+
+    n: int | None  # states added; None inside a compiled loop
+    mean: Tensor  # event-shaped (diagonal) or [D]
+    m2: Tensor  # sum of squared deviations: event-shaped, or [D, D] when dense
+
+
+def welford_schedule(n: int, batch_n: int) -> tuple[float, float]:
+    """The coefficients of adding ``batch_n`` states to ``n``: ``(b / (n + b), n b / (n + b))``."""
+    total = n + batch_n
+    return batch_n / total, n * batch_n / total
+
+
+def welford_update(
+    state: WelfordState, x: Tensor, dense: bool, schedule: Tensor | None = None
+) -> WelfordState:
+    """Add the ``C`` states ``x [C, *event]`` of one draw (Chan et al.'s batched update);
+    ``schedule``: its :func:`welford_schedule` as a ``[2]`` tensor (in a compiled loop), by
+    default from ``state.n``."""
+    x = x.reshape(x.shape[0], -1) if dense else x
+    batch_n = x.shape[0]
+    n = state.n
+    if schedule is None:
+        schedule, n = welford_schedule(n, batch_n), n + batch_n
+    share, cross_weight = schedule
+    batch_mean = x.mean(dim=0)
+    centred = x - batch_mean
+    delta = batch_mean - state.mean
+    if dense:
+        batch_m2 = centred.T @ centred
+        cross = torch.outer(delta, delta)
+    else:
+        batch_m2, cross = centred.square().sum(dim=0), delta.square()
+    mean = state.mean + delta * share
+    m2 = state.m2 + batch_m2 + cross * cross_weight
+    return WelfordState(n, mean, m2)
+
+
 class Welford:
     """Running mean and covariance of ``[C, *event]`` states pooled over chains and draws
-    (Chan et al.'s batched update): the diagonal (event-shaped) or, with ``dense=True``,
-    the ``[D, D]`` matrix over the flattened coordinates."""
+    (its :class:`WelfordState` in ``state``): the diagonal (event-shaped) or, with
+    ``dense=True``, the ``[D, D]`` matrix over the flattened coordinates."""
 
     def __init__(self, like: Tensor, dense: bool = False):
-        self.n, self.dense = 0, dense
+        self.dense = dense
         size = like[0].numel()
+        mean_shape = (size,) if dense else like.shape[1:]
         shape = (size, size) if dense else like.shape[1:]
-        self.mean = torch.zeros(
-            size if dense else like.shape[1:], device=like.device, dtype=like.dtype
-        )
-        self.m2 = torch.zeros(shape, device=like.device, dtype=like.dtype)
+        kind = {"device": like.device, "dtype": like.dtype}
+        self.state = WelfordState(0, torch.zeros(mean_shape, **kind), torch.zeros(shape, **kind))
+
+    @property
+    def n(self) -> int:
+        return self.state.n
 
     def update(self, x: Tensor) -> None:
         """Add the ``C`` states of one draw."""
-        x = x.reshape(x.shape[0], -1) if self.dense else x
-        batch_n = x.shape[0]
-        batch_mean = x.mean(dim=0)
-        centred = x - batch_mean
-        total = self.n + batch_n
-        delta = batch_mean - self.mean
-        if self.dense:
-            batch_m2 = centred.T @ centred
-            cross = torch.outer(delta, delta)
-        else:
-            batch_m2, cross = centred.square().sum(dim=0), delta.square()
-        self.mean = self.mean + delta * (batch_n / total)
-        self.m2 = self.m2 + batch_m2 + cross * (self.n * batch_n / total)
-        self.n = total
+        self.state = welford_update(self.state, x, self.dense)
 
     @property
     def covariance(self) -> Tensor:
-        return self.m2 / max(self.n - 1, 1)
+        return self.state.m2 / max(self.state.n - 1, 1)
 
 
 def regularized_covariance(covariance: Tensor, n: int, dense: bool = False) -> Tensor:
@@ -251,6 +326,7 @@ class WindowAdaptation:
         self.dual = DualAveraging(
             self.initial_step, sampler.target_accept, x, sampler.per_chain_step_size
         )
+        self.num_warmup = num_warmup
         self.windows = slow_windows(num_warmup) if sampler.adapt_mass_matrix else []
         self.dense = sampler.metric == "dense"
         self.welford = Welford(x, self.dense)
@@ -270,15 +346,41 @@ class WindowAdaptation:
         return info.accept_prob
 
     def update(self, sampler, state, info):
-        i = self.iteration
-        self.iteration += 1
+        dual = welford = None
+        step = sampler.step_size
         if self.adapt_step_size:
-            sampler = sampler.with_adapted(step_size=self.dual.update(self.accept_statistic(info)))
-        for start, end in self.windows:
-            if start <= i < end:
-                self.welford.update(state.position)
-                if i == end - 1:
-                    sampler = self.end_window(sampler, state)
+            accept = self.accept_statistic(info)
+            dual = dual_averaging_update(self.dual.state, accept, self.dual.target_accept)
+            step = dual.log_step.exp()
+        if self.in_window(self.iteration):
+            welford = welford_update(self.welford.state, state.position, self.dense)
+        return self.advance(sampler, state, 1, dual, welford, step)
+
+    def segments(self) -> list[tuple[int, int]]:
+        """The warm-up cut at every window's start and end: ``[(start, end), ...]`` runs
+        of steps whose updates only stream (dual averaging, and Welford inside a window),
+        so a sampler may run each as one compiled loop (``hmc``'s ``compile=True``)."""
+        cuts = sorted({0, self.num_warmup, *(i for window in self.windows for i in window)})
+        return list(zip(cuts[:-1], cuts[1:], strict=False))
+
+    def in_window(self, i: int) -> bool:
+        """Warm-up step ``i`` adds its draws to the metric's estimate."""
+        return any(start <= i < end for start, end in self.windows)
+
+    def advance(self, sampler, state, num_steps: int, dual, welford, step_size):
+        """Take the :class:`DualAveragingState` (or ``None``: the step size is not adapted)
+        and :class:`WelfordState` (``None`` outside a window) after ``num_steps`` streamed
+        steps, which ended in ``state`` with ``step_size`` next; end the window that ends
+        there. Returns the sampler of the next step."""
+        if dual is not None:
+            self.dual.state = dual._replace(count=self.dual.count + num_steps)
+            sampler = sampler.with_adapted(step_size=step_size)
+        if welford is not None:
+            added = num_steps * state.position.shape[0]
+            self.welford.state = welford._replace(n=self.welford.n + added)
+        self.iteration += num_steps
+        if any(end == self.iteration for _, end in self.windows):
+            sampler = self.end_window(sampler, state)
         return sampler
 
     def end_window(self, sampler, state):

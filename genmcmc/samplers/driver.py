@@ -108,6 +108,22 @@ def sample(
     )
     start = time.perf_counter()
     num_draws, num_steps = num_samples, total
+    if callback is None and getattr(sampler, "scans", False):
+        sampler, state, grad_evals = _scanned(
+            sampler,
+            state,
+            target,
+            generator,
+            adaptation,
+            num_warmup,
+            num_samples,
+            thin,
+            samples,
+            info_store if store_info else None,
+            bar,
+            progress,
+        )
+        total = 0  # every step ran in the scans
     for step in range(total):
         state, info = sampler.step(state, target, generator)
         grad_evals = grad_evals + sampler.num_grad_evals(info)
@@ -191,16 +207,66 @@ def _resume(
     return sampler, run.state, generator
 
 
-def _store_info(store: dict[str, Tensor], info: NamedTuple, draw: int, num_samples: int) -> None:
-    """Keep the per-chain ``[C]`` fields of ``info`` (state-shaped fields, such as ChEES's
-    proposal for its adaptation, are not stored)."""
+def _scanned(
+    sampler, state, target, generator, adaptation, num_warmup, num_samples, thin,
+    samples, info_store, bar, progress,
+):  # fmt: skip
+    """The steps of :func:`sample` through ``sampler.scan`` (several per compiled call;
+    ``hmc``'s ``compile=True``): warm-up in the adaptation's segments (its updates stream
+    inside the loop), then runs of ``REFRESH_EVERY`` draws. Returns the sampler, the state
+    and the gradient evaluations per chain."""
+    warmup = adaptation.segments() if adaptation is not None else _runs(0, num_warmup, 1)
+    total = num_warmup + num_samples * thin
+    draws = _runs(num_warmup, total, thin * max(1, REFRESH_EVERY // thin))
+    grad_evals: int | Tensor = 0
+    for first, end in warmup + draws:
+        warming = first < num_warmup
+        sampler, state, info, positions = sampler.scan(
+            state, target, generator, end - first,
+            adaptation if warming else None, store=samples is not None and not warming,
+        )  # fmt: skip
+        used = sampler.num_grad_evals(info)
+        grad_evals = grad_evals + (
+            used.sum(0) if isinstance(used, Tensor) else used * (end - first)
+        )
+        if end == num_warmup and adaptation is not None:
+            sampler = adaptation.final(sampler)
+        if not warming:
+            kept = slice(thin - 1, None, thin)
+            drawn = slice((first - num_warmup) // thin, (end - num_warmup) // thin)
+            if samples is not None:
+                samples[drawn] = positions[kept]
+            if info_store is not None:
+                _store_info(info_store, info, drawn, num_samples, kept)
+        bar.update(end - first)
+        if progress:
+            bar.set_postfix(accept=f"{float(info.accept_prob.double().mean()):.3f}", refresh=False)
+    return sampler, state, grad_evals
+
+
+def _runs(first: int, end: int, size: int) -> list[tuple[int, int]]:
+    """``[first, end)`` cut into runs of ``size`` steps (the last may be shorter)."""
+    return [(i, min(i + size, end)) for i in range(first, end, size)]
+
+
+def _store_info(
+    store: dict[str, Tensor],
+    info: NamedTuple,
+    draw: int | slice,
+    num_samples: int,
+    steps: slice | None = None,
+) -> None:
+    """Keep the per-chain ``[C]`` fields of ``info`` as draw ``draw`` (state-shaped fields,
+    such as ChEES's proposal for its adaptation, are not stored). With ``steps``, the fields
+    are ``[K, C]`` (a scan's) and their ``steps`` go to the draws ``draw``."""
     for key, value in info._asdict().items():
-        if value.ndim != 1:
+        if steps is not None:
+            value = value[steps]
+        if value.ndim != (1 if steps is None else 2):
             continue
         if key not in store:
-            store[key] = torch.empty(
-                (num_samples, *value.shape), device=value.device, dtype=value.dtype
-            )
+            shape = value.shape[steps is not None :]
+            store[key] = torch.empty((num_samples, *shape), device=value.device, dtype=value.dtype)
         store[key][draw] = value
 
 

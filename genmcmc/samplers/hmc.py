@@ -18,10 +18,14 @@ for the target read as a function on the torus (its log_prob is only evaluated o
 ``[0, 1)``; a density that jumps at a face is still sampled exactly, only with lower
 acceptance there).
 
-``compile=True`` runs the transition through ``torch.compile`` (:func:`compiled_hmc_kernel`,
-its leapfrog loop unrolled; the momentum and the Metropolis uniforms are drawn eagerly from
-the generator): the same random stream, equal chains up to rounding, several times the
-transitions per second on small batches once compiled (docs/samplers.md).
+``compile=True`` runs the transitions through ``torch.compile``: ``sample()`` hands runs of
+them to :meth:`HMC.scan` (without a callback), which loops over them inside one compiled
+call (:func:`compiled_hmc_scan`: each transition's leapfrog loop unrolled, and during warm-up
+the dual averaging and the window's Welford update streamed in the loop); ``step`` alone
+compiles one transition (:func:`compiled_hmc_kernel`). The momenta and Metropolis uniforms
+are drawn eagerly from the generator, transition by transition: the same random stream as
+eager chains, equal chains up to rounding, several times the transitions per second on
+small batches once compiled (docs/samplers.md).
 """
 
 from __future__ import annotations
@@ -33,9 +37,20 @@ from typing import ClassVar, NamedTuple
 
 import torch
 from torch import Tensor
+from torch.utils._pytree import tree_map
 
-from genmcmc.compiling import compiled
-from genmcmc.samplers.adaptation import WindowAdaptation
+from genmcmc.compiling import compiled, scan
+from genmcmc.samplers.adaptation import (
+    DualAveraging,
+    DualAveragingState,
+    Welford,
+    WelfordState,
+    WindowAdaptation,
+    dual_averaging_schedule,
+    dual_averaging_update,
+    welford_schedule,
+    welford_update,
+)
 from genmcmc.samplers.base import (
     Sampler,
     all_finite,
@@ -52,7 +67,13 @@ from genmcmc.samplers.integrators import (
     integrate,
     leapfrog_step,
 )
-from genmcmc.samplers.metric import Metric, check_metric_shape, metric_of, validate_metric_fields
+from genmcmc.samplers.metric import (
+    Metric,
+    check_metric_shape,
+    explicit_metric_of,
+    metric_of,
+    validate_metric_fields,
+)
 from genmcmc.samplers.proposals import on_unit_torus
 from genmcmc.validation import check_bool, check_count, check_positive
 
@@ -61,7 +82,9 @@ __all__ = [
     "HMCState",
     "HMCInfo",
     "compiled_hmc_kernel",
+    "compiled_hmc_scan",
     "hmc_kernel",
+    "hmc_scan",
     "hmc_transition",
     "one_step_hmc",
 ]
@@ -149,15 +172,90 @@ class HMC(Sampler):
     def step(
         self, state: HMCState, target: object, generator: torch.Generator
     ) -> tuple[HMCState, HMCInfo]:
-        steps = None
-        if self.jitter_num_steps:
-            x = state.position
-            steps = torch.randint(
-                1, self.num_steps + 1, (x.shape[0],), generator=generator, device=x.device
-            )
+        steps = self._jitter(state.position, generator)
         return hmc_transition(
             self, state, target, generator, self.num_steps, steps, wrap=self.wrap, unroll=True
         )[:2]
+
+    def _jitter(self, x: Tensor, generator: torch.Generator) -> Tensor | None:
+        """Each chain's number of leapfrog steps ``[C]`` (``None`` without jitter)."""
+        if not self.jitter_num_steps:
+            return None
+        return torch.randint(
+            1, self.num_steps + 1, (x.shape[0],), generator=generator, device=x.device
+        )
+
+    @property
+    def scans(self) -> bool:
+        """``sample()`` runs this sampler's transitions through :meth:`scan` (``compile``)."""
+        return self.compile
+
+    def scan(
+        self,
+        state: HMCState,
+        target: object,
+        generator: torch.Generator,
+        num_transitions: int,
+        adaptation: WindowAdaptation | None = None,
+        store: bool = True,
+    ) -> tuple[HMC, HMCState, HMCInfo, Tensor | None]:
+        """``num_transitions`` steps in one compiled loop: the same draws and chains as as
+        many calls of :meth:`step` (up to rounding). With ``adaptation`` (this sampler's
+        warm-up, at the start of one of its :meth:`~WindowAdaptation.segments`) the loop
+        streams its dual averaging and Welford updates and the sampler of the next step is
+        returned. Returns ``(sampler, state, Info of [K, C] fields, positions
+        [K, C, *event] or None)``."""
+        x = state.position
+        k = num_transitions
+        draws = []
+        for _ in range(k):  # each transition's draws in step()'s order
+            steps = self._jitter(x, generator)
+            noise, u = randn_like(x, generator), uniform(state.log_prob, generator)
+            draws.append((noise, u, steps if steps is not None else u.new_empty(0)))
+        noise, u, steps = (torch.stack(column) for column in zip(*draws, strict=True))
+        # every argument is there in every call (zeros where unused): dynamo fails on a call
+        # that lacks a tensor an earlier graph's guards name
+        # and the Welford update streams through all of a metric's warm-up (the estimate
+        # is kept inside windows only): one graph for the whole warm-up
+        dense = adaptation is not None and adaptation.dense
+        adapt_step_size = adaptation is not None and adaptation.adapt_step_size
+        adapt_metric = adaptation is not None and bool(adaptation.windows)
+        in_window = adapt_metric and adaptation.in_window(adaptation.iteration)
+        dual, t = DualAveraging(1.0, 0.0, x).state[:4], 0
+        if adapt_step_size:
+            dual, t = adaptation.dual.state[:4], adaptation.dual.count
+        welford, n, c = Welford(x, dense).state[1:], 0, len(x)
+        if in_window:
+            welford, n = adaptation.welford.state[1:], adaptation.welford.n
+        dual_schedule = x.new_tensor([dual_averaging_schedule(t + i) for i in range(1, k + 1)])
+        moments_schedule = x.new_tensor([welford_schedule(n + i * c, c) for i in range(k)])
+        settings = HMCScan(
+            explicit_metric_of(self, x),
+            self.num_steps,
+            self.jitter_num_steps,
+            self.wrap,
+            self.divergence_threshold,
+            adapt_step_size,
+            self.target_accept,
+            adapt_metric,
+            dense,
+            store,
+        )
+        eps = torch.as_tensor(self.step_size, dtype=x.dtype, device=x.device)
+        draws = (noise, u, steps, dual_schedule, moments_schedule)
+        if k > 1:  # one graph for every run length (a length of 1 is specialised)
+            for tensor in draws:
+                torch._dynamo.mark_dynamic(tensor, 0)
+        state, eps, dual, welford, out = compiled_hmc_scan()(
+            leapfrog_step, target, settings, state, eps, dual, welford, draws
+        )
+        info, positions = HMCInfo(*out[:7]), (out[7] if store else None)
+        sampler = self
+        if adaptation is not None:
+            dual = DualAveragingState(*dual, count=None) if adapt_step_size else None
+            welford = WelfordState(None, *welford) if in_window else None
+            sampler = adaptation.advance(self, state, k, dual, welford, eps)
+        return sampler, state, info, positions
 
     def heuristic_kernel(self) -> HMC:
         return one_step_hmc(self, wrap=self.wrap)
@@ -272,3 +370,84 @@ def compiled_hmc_kernel() -> Callable:
     """:func:`hmc_kernel` through :func:`~genmcmc.compiling.compiled`: the whole transition,
     its leapfrog loop unrolled, as one graph per ``num_steps``."""
     return compiled(hmc_kernel, "the HMC transition", options=UNROLLED)
+
+
+class HMCScan(NamedTuple):
+    """What :func:`hmc_scan`'s transitions share besides the random draws."""
+
+    metric: Metric
+    num_steps: int
+    jitter: bool  # the draws' steps per chain apply
+    wrap: bool
+    divergence_threshold: float
+    adapt_step_size: bool  # stream the dual averaging
+    target_accept: float
+    adapt_metric: bool  # stream the Welford estimate
+    dense: bool  # a dense covariance
+    store: bool  # return every transition's position
+
+
+def hmc_scan(
+    step,
+    target: object,
+    settings: HMCScan,
+    state: HMCState,
+    step_size: Tensor,
+    dual: tuple[Tensor, ...],
+    welford: tuple[Tensor, Tensor],
+    draws: tuple[Tensor, ...],
+) -> tuple[HMCState, Tensor, tuple[Tensor, ...], tuple[Tensor, Tensor], tuple[Tensor, ...]]:
+    """K transitions of :func:`hmc_kernel` by :func:`~genmcmc.compiling.scan`, from
+    ``draws = (noise [K, C, *event], u [K, C], steps per chain [K, C], dual-averaging
+    schedule [K, 5], Welford schedule [K, 2])``. With ``settings.adapt_step_size`` the
+    step size (0-d or ``[C]``) follows the dual averaging ``dual`` (its state's tensors:
+    ``mu, log_step, log_step_avg, h_avg``) after every transition; with
+    ``settings.adapt_metric`` every new state is added to ``welford`` (``mean, m2``). Returns
+    the final state, step size, ``dual`` and ``welford``, and the stacked Info fields (and
+    positions with ``settings.store``)."""
+    mu = dual[0]  # constant: outside the carry
+
+    def body(carry, draw):  # tensors only: the states' counts stay on the host
+        state, eps, dual, welford = carry
+        noise, u, steps, dual_schedule, moments_schedule = draw
+        new, info, _ = hmc_kernel(
+            step,
+            target,
+            HMCState(*state),
+            noise,
+            u,
+            per_chain(eps, noise),
+            settings.metric,
+            settings.num_steps,
+            steps if settings.jitter else None,
+            settings.wrap,
+            settings.divergence_threshold,
+        )
+        if settings.adapt_step_size:
+            dual = DualAveragingState(mu, *dual, count=None)
+            accept, goal = info.accept_prob, settings.target_accept
+            dual = dual_averaging_update(dual, accept, goal, dual_schedule)[1:4]
+            eps = dual[0].exp()
+        else:  # scan's carry may not return an input
+            eps, dual = eps.clone(), tuple(t.clone() for t in dual)
+        if settings.adapt_metric:
+            welford = WelfordState(None, *welford)
+            welford = welford_update(welford, new.position, settings.dense, moments_schedule)[1:]
+        else:
+            welford = tuple(t.clone() for t in welford)
+        info = info._replace(num_integration_steps=info.num_integration_steps.clone())  # an input
+        out = (*info, new.position.clone()) if settings.store else tuple(info)
+        return (tuple(new), eps, dual, welford), out
+
+    carry = (tuple(state), step_size, tuple(dual[1:]), tuple(welford))
+    carry = tree_map(torch.clone, carry)  # scan's carry may not alias (zeros shared, say)
+    (state, step_size, dual, welford), out = scan(body, carry, draws)
+    return HMCState(*state), step_size, (mu, *dual), welford, out
+
+
+@functools.cache
+def compiled_hmc_scan() -> Callable:
+    """:func:`hmc_scan` through :func:`~genmcmc.compiling.compiled`: a run of transitions
+    as one graph (one per combination of settings, whatever the run's length once that is
+    dynamic)."""
+    return compiled(hmc_scan, "the HMC transitions", options=UNROLLED)

@@ -155,6 +155,25 @@ def metric_of(sampler, like: Tensor) -> Metric:
     return sampler.cached(key, lambda: Metric(sampler.inverse_mass_matrix, sampler.metric, like))
 
 
+def explicit_metric_of(sampler, like: Tensor) -> Metric:
+    """:func:`metric_of` with the identity written out (ones, or ``I`` when dense): the same
+    values, and one compiled graph for a warm-up's initial identity and the metrics it
+    adapts."""
+    if sampler.inverse_mass_matrix is not None:
+        return metric_of(sampler, like)
+    size, kind = like[0].numel(), {"device": like.device, "dtype": like.dtype}
+    dense = sampler.metric == "dense"
+    key = ("explicit metric", like.device, like.dtype)
+    return sampler.cached(
+        key,
+        lambda: Metric(
+            torch.eye(size, **kind) if dense else torch.ones(like.shape[1:], **kind),
+            sampler.metric,
+            like,
+        ),
+    )
+
+
 def validate_metric_fields(sampler) -> None:
     """Checks of the fields that ``hmc``, ``nuts``, ``chees`` and ``mala`` share: step size,
     acceptance goal, metric and inverse mass matrix (stored as a validated tensor)."""

@@ -21,6 +21,8 @@ from typing import Protocol, runtime_checkable
 import torch
 from torch import Tensor
 
+from genmcmc.compiling import is_compiling
+
 __all__ = [
     "Target",
     "as_target",
@@ -120,11 +122,8 @@ def check_provides(target: object, requires: set[str], sampler: str) -> None:
         )
 
 
-_is_compiling = getattr(torch.compiler, "is_compiling", lambda: False)  # torch >= 2.3
-
-
 def _check_autograd(where: str) -> None:
-    if _is_compiling():  # torch.compile cannot trace the mode query
+    if is_compiling():  # torch.compile cannot trace the mode query
         return
     if torch.is_inference_mode_enabled():
         raise RuntimeError(
@@ -185,6 +184,8 @@ def _autograd_log_prob_and_score(
 ) -> tuple[Tensor, Tensor]:
     """``target.log_prob(x, *level)`` and its gradient in ``x`` by one backward pass."""
     _check_autograd(f"the score of {type(target).__name__}")
+    if is_compiling():  # a functional gradient also traces inside torch.compile's loops
+        return _functional_log_prob_and_score(target, x, *level)
     with torch.enable_grad():
         x_ = x.detach().requires_grad_(True)
         out = target.log_prob(x_, *level)
@@ -192,6 +193,22 @@ def _autograd_log_prob_and_score(
         if not out.requires_grad:  # constant in x
             return out.detach(), torch.zeros_like(x)
         (grad,) = torch.autograd.grad(out.sum(), x_)
+    return out.detach(), grad.detach()
+
+
+def _functional_log_prob_and_score(
+    target: object, x: Tensor, *level: Tensor
+) -> tuple[Tensor, Tensor]:
+    """:func:`_autograd_log_prob_and_score` by ``torch.func.grad_and_value``: the form that
+    torch.compile traces inside a higher-order loop (``scan``), where a backward pass
+    through ``torch.autograd.grad`` cannot run."""
+
+    def total(x_: Tensor) -> tuple[Tensor, Tensor]:
+        out = target.log_prob(x_, *level)
+        _check_batch(out, x, "log_prob")
+        return out.sum(), out
+
+    grad, out = torch.func.grad(total, has_aux=True)(x)
     return out.detach(), grad.detach()
 
 
