@@ -386,6 +386,10 @@ GENMCMC_RUNS = {  # label: (registry name, parameters)
     "genmcmc chees, compiled": ("chees", {"compile": True}),
     "genmcmc hmc (10 steps)": ("hmc", {"num_steps": 10}),
     "genmcmc hmc (10 steps), compiled": ("hmc", {"num_steps": 10, "compile": True}),
+    "genmcmc hmc (10 steps, per-chain step size), compiled": (  # as NumPyro's HMC adapts
+        "hmc",
+        {"num_steps": 10, "per_chain_step_size": True, "compile": True},
+    ),
 }
 PEER_RUNS = {  # label: (peers.RUNNERS key, kwargs)
     "numpyro nuts": ("numpyro_nuts", {}),

@@ -66,6 +66,14 @@ class Sampler:
         """The warm-up adaptation for ``num_warmup`` steps; ``None`` adapts nothing."""
         return None
 
+    @property
+    def scans(self) -> bool:
+        """``sample()`` (without a callback) hands runs of steps to ``self.scan(state,
+        target, generator, num_steps, adaptation, store) -> (sampler, state, stacked Info,
+        positions)``, several steps per call, instead of calling :meth:`step` for each
+        (``hmc``'s ``compile=True``: :meth:`~genmcmc.samplers.hmc.HMC.scan`)."""
+        return False
+
     def replace(self, **changes: Any) -> Sampler:
         """A copy with ``changes``, validated like a new sampler."""
         return dataclasses.replace(self, **changes)

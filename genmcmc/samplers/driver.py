@@ -108,7 +108,7 @@ def sample(
     )
     start = time.perf_counter()
     num_draws, num_steps = num_samples, total
-    if callback is None and getattr(sampler, "scans", False):
+    if callback is None and sampler.scans:
         sampler, state, grad_evals = _scanned(
             sampler,
             state,
