@@ -123,7 +123,7 @@ def sample(
             bar,
             progress,
         )
-        total = 0  # every step ran in the scans
+        total = 0  # every step has run: the loop below runs none
     for step in range(total):
         state, info = sampler.step(state, target, generator)
         grad_evals = grad_evals + sampler.num_grad_evals(info)
@@ -212,13 +212,16 @@ def _scanned(
     samples, info_store, bar, progress,
 ):  # fmt: skip
     """The steps of :func:`sample` through ``sampler.scan`` (several per compiled call;
-    ``hmc``'s ``compile=True``): warm-up in the adaptation's segments (its updates stream
-    inside the loop), then runs of ``REFRESH_EVERY`` draws. Returns the sampler, the state
-    and the gradient evaluations per chain."""
-    warmup = adaptation.segments() if adaptation is not None else _runs(0, num_warmup, 1)
+    ``hmc``'s ``compile=True``): the warm-up in runs of at most ``REFRESH_EVERY`` steps
+    within the adaptation's segments (its updates stream inside the loop), then runs of
+    ``REFRESH_EVERY`` draws (the draws of a run are held at once). Returns the sampler, the
+    state and the gradient evaluations per chain."""
+    segments = adaptation.segments() if adaptation is not None else [(0, num_warmup)]
+    warmup = [run for first, end in segments for run in _runs(first, end, REFRESH_EVERY)]
     total = num_warmup + num_samples * thin
     draws = _runs(num_warmup, total, thin * max(1, REFRESH_EVERY // thin))
     grad_evals: int | Tensor = 0
+    accept_sum = 0.0
     for first, end in warmup + draws:
         warming = first < num_warmup
         sampler, state, info, positions = sampler.scan(
@@ -239,8 +242,9 @@ def _scanned(
             if info_store is not None:
                 _store_info(info_store, info, drawn, num_samples, kept)
         bar.update(end - first)
-        if progress:
-            bar.set_postfix(accept=f"{float(info.accept_prob.double().mean()):.3f}", refresh=False)
+        if progress:  # the mean acceptance so far, as sample()'s loop shows it
+            accept_sum += float(info.accept_prob.double().mean(1).sum())
+            bar.set_postfix(accept=f"{accept_sum / end:.3f}", refresh=False)
     return sampler, state, grad_evals
 
 

@@ -213,10 +213,10 @@ class HMC(Sampler):
             noise, u = randn_like(x, generator), uniform(state.log_prob, generator)
             draws.append((noise, u, steps if steps is not None else u.new_empty(0)))
         noise, u, steps = (torch.stack(column) for column in zip(*draws, strict=True))
-        # every argument is there in every call (zeros where unused): dynamo fails on a call
-        # that lacks a tensor an earlier graph's guards name
-        # and the Welford update streams through all of a metric's warm-up (the estimate
-        # is kept inside windows only): one graph for the whole warm-up
+        # Every argument is there in every call, zeros where unused (dynamo fails on a call
+        # that lacks a tensor an earlier graph's guards name), and the Welford update
+        # streams through all of a metric's warm-up, kept inside windows only: one graph
+        # for the whole warm-up.
         dense = adaptation is not None and adaptation.dense
         adapt_step_size = adaptation is not None and adaptation.adapt_step_size
         adapt_metric = adaptation is not None and bool(adaptation.windows)
