@@ -249,8 +249,12 @@ def _scanned(
 
 
 def _runs(first: int, end: int, size: int) -> list[tuple[int, int]]:
-    """``[first, end)`` cut into runs of ``size`` steps (the last may be shorter)."""
-    return [(i, min(i + size, end)) for i in range(first, end, size)]
+    """``[first, end)`` cut into runs of ``size`` steps; the last may be shorter, but a last
+    run of one step joins the one before (a compiled loop is specialised to length 1)."""
+    cuts = [*range(first, end, size), end]
+    if len(cuts) > 2 and cuts[-1] - cuts[-2] == 1:
+        del cuts[-2]
+    return list(zip(cuts[:-1], cuts[1:], strict=False))
 
 
 def _store_info(

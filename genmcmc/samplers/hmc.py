@@ -207,12 +207,13 @@ class HMC(Sampler):
         [K, C, *event] or None)``."""
         x = state.position
         k = num_transitions
-        draws = []
-        for _ in range(k):  # each transition's draws in step()'s order
-            steps = self._jitter(x, generator)
-            noise, u = randn_like(x, generator), uniform(state.log_prob, generator)
-            draws.append((noise, u, steps if steps is not None else u.new_empty(0)))
-        noise, u, steps = (torch.stack(column) for column in zip(*draws, strict=True))
+        noise, u = x.new_empty((k, *x.shape)), state.log_prob.new_empty((k, len(x)))
+        steps = x.new_empty((k, len(x) if self.jitter_num_steps else 0), dtype=torch.long)
+        for i in range(k):  # each transition's draws in step()'s order (as randn_like, uniform)
+            if self.jitter_num_steps:
+                steps[i] = self._jitter(x, generator)
+            noise[i].normal_(generator=generator)
+            u[i].uniform_(generator=generator)
         # Every argument is there in every call, zeros where unused (dynamo fails on a call
         # that lacks a tensor an earlier graph's guards name), and the Welford update
         # streams through all of a metric's warm-up, kept inside windows only: one graph
