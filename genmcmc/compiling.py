@@ -7,10 +7,11 @@ number as an argument, drawn eagerly from the explicit generator, so a compiled 
 consumes the same stream as an eager one and differs from it only by rounding (fused
 arithmetic).
 
-While a kernel runs, dynamo traces ``torch.autograd.grad`` (the score of a log_prob-only
-target, in the graph instead of a graph break), captures the scalar reads that inductor's
-lowering of :func:`scan` makes, and may build up to ``RECOMPILE_LIMIT`` graphs; the
-settings are restored after each call, so a user's own compiled code is left alone.
+While a kernel runs, dynamo traces ``torch.autograd.grad`` (a target's own backward pass,
+in the graph instead of a graph break; the score of a log_prob-only target is taken by
+``torch.func.grad`` while compiling), captures the scalar reads that inductor's lowering of
+:func:`scan` makes, and may build up to ``RECOMPILE_LIMIT`` graphs; the settings are
+restored after each call, so a user's own compiled code is left alone.
 
 :func:`scan` is the loop of several transitions in one compiled call (``hmc``'s
 ``compile=True``): torch's ``scan`` operator while dynamo traces, a plain Python loop

@@ -8,8 +8,10 @@ together may also define ``log_prob_and_score(x) -> ([C], [C, *event])``.
 
 When a sampler needs the score and the target has only ``log_prob``, the score is taken by
 autograd with respect to ``x`` only (``torch.autograd.grad``), so model parameters never
-receive ``.grad`` and every result is detached. This works inside ``torch.no_grad()`` but
-not inside ``torch.inference_mode()``, where autograd is impossible.
+receive ``.grad`` and every result is detached (while torch.compile traces, by
+``torch.func.grad``: the same gradient, in a form that also traces inside a compiled loop).
+This works inside ``torch.no_grad()`` but not inside ``torch.inference_mode()``, where
+autograd is impossible.
 """
 
 from __future__ import annotations
@@ -199,7 +201,7 @@ def _autograd_log_prob_and_score(
 def _functional_log_prob_and_score(
     target: object, x: Tensor, *level: Tensor
 ) -> tuple[Tensor, Tensor]:
-    """:func:`_autograd_log_prob_and_score` by ``torch.func.grad_and_value``: the form that
+    """:func:`_autograd_log_prob_and_score` by ``torch.func.grad``: the form that
     torch.compile traces inside a higher-order loop (``scan``), where a backward pass
     through ``torch.autograd.grad`` cannot run."""
 
