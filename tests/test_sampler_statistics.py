@@ -698,6 +698,7 @@ def tempered_moments(target, reference, seed: int) -> dict[str, Tensor]:
     return z_scores(richardson(*estimates), truth(reference))
 
 
+@pytest.mark.slow  # ~4 s; the mixture-weights test keeps annealed Langevin in the fast tier
 def test_annealed_langevin_tempered_mode():
     """Tempered mode on the (bimodal) mixture: after annealing from T = 10 the chains sample
     the mixture: mean, variance and weights within 4 MCSE (ULA bias removed by Richardson

@@ -362,6 +362,7 @@ def run_hmc(model, x_obs, mask, seed=0):
     return sample(target, hmc, z0, 300, num_warmup=200, seed=seed, progress=False).samples
 
 
+@pytest.mark.slow  # ~6 s; the fast tier samples the same posterior in the completion test
 def test_linear_hmc_moments_match_the_exact_posterior(linear_problem):
     model, x, mask = linear_problem
     mean, cov = exact_posterior(model, x, mask)

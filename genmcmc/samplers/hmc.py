@@ -199,7 +199,7 @@ class HMC(Sampler):
         adaptation: WindowAdaptation | None = None,
         store: bool = True,
     ) -> tuple[HMC, HMCState, HMCInfo, Tensor | None]:
-        """``num_transitions`` steps in one compiled loop: the same draws and chains as as
+        """``num_transitions`` steps in one compiled loop: the same draws and chains as that
         many calls of :meth:`step` (up to rounding). With ``adaptation`` (this sampler's
         warm-up, at the start of one of its :meth:`~WindowAdaptation.segments`) the loop
         streams its dual averaging and Welford updates and the sampler of the next step is
