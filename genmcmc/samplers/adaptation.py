@@ -177,8 +177,9 @@ def welford_update(
 
 class Welford:
     """Running mean and covariance of ``[C, *event]`` states pooled over chains and draws
-    (its :class:`WelfordState` in ``state``): the diagonal (event-shaped) or, with
-    ``dense=True``, the ``[D, D]`` matrix over the flattened coordinates."""
+    (its :class:`WelfordState` in ``state``, advanced by :func:`welford_update`): the
+    diagonal (event-shaped) or, with ``dense=True``, the ``[D, D]`` matrix over the flattened
+    coordinates."""
 
     def __init__(self, like: Tensor, dense: bool = False):
         self.dense = dense
@@ -191,10 +192,6 @@ class Welford:
     @property
     def n(self) -> int:
         return self.state.n
-
-    def update(self, x: Tensor) -> None:
-        """Add the ``C`` states of one draw."""
-        self.state = welford_update(self.state, x, self.dense)
 
     @property
     def covariance(self) -> Tensor:
