@@ -15,7 +15,8 @@ restored after each call, so a user's own compiled code is left alone.
 
 :func:`scan` is the loop of several transitions in one compiled call (``hmc``'s
 ``compile=True``): torch's ``scan`` operator while dynamo traces, a plain Python loop
-otherwise (the eager fallback).
+otherwise (the eager fallback); :func:`while_loop` likewise (``chees``'s leapfrog loop,
+whose number of steps changes from transition to transition).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from typing import Any
 import torch
 from torch.utils._pytree import tree_flatten, tree_map, tree_unflatten
 
-__all__ = ["RECOMPILE_LIMIT", "compiled", "is_compiling", "scan"]
+__all__ = ["RECOMPILE_LIMIT", "compiled", "is_compiling", "scan", "while_loop"]
 
 RECOMPILE_LIMIT = 64
 """Graphs one kernel may build (one per target, flag combination, dtype, device and shape
@@ -97,3 +98,17 @@ def scan(body: Callable, carry: Any, xs: Any) -> tuple[Any, Any]:
         carry, y = body(carry, tree_unflatten([x[k] for x in leaves], spec))
         ys.append(y)
     return carry, tree_map(lambda *y: torch.stack(y), *ys)
+
+
+def while_loop(cond: Callable, body: Callable, carry: tuple) -> tuple:
+    """``while cond(*carry): carry = body(*carry)`` over a tuple of tensors; ``cond`` returns
+    a 0-d bool tensor. While dynamo traces, torch's ``while_loop`` operator (one graph
+    whatever the trip count; ``body`` returns tensors of its inputs' shapes and dtypes).
+    Otherwise a Python loop."""
+    if is_compiling():
+        from torch._higher_order_ops.while_loop import while_loop as torch_while_loop
+
+        return torch_while_loop(cond, body, carry)
+    while bool(cond(*carry)):
+        carry = body(*carry)
+    return carry

@@ -10,13 +10,14 @@ import pytest
 import torch
 
 from genmcmc.compiling import compiled
-from genmcmc.samplers import build, hmc, integrators, mala, nuts, sample
+from genmcmc.samplers import build, chees, hmc, integrators, mala, nuts, sample
 from genmcmc.targets import Gaussian, from_log_prob
 
 COMPILED_KERNELS = (
     integrators.compiled_leapfrog_step,
     hmc.compiled_hmc_kernel,
     hmc.compiled_hmc_scan,
+    chees.compiled_chees_scan,
     mala.compiled_mala_kernel,
     nuts.compiled_grow,
     nuts.compiled_turned_halves,
@@ -70,25 +71,34 @@ def test_failed_compilation_warns_and_samples_eagerly_bit_for_bit(broken_compile
     assert torch.equal(fallback.samples, eager.samples)
 
 
-@pytest.mark.parametrize(
-    "params, options",
-    [
-        ({}, {"thin": 3}),
-        ({"metric": "dense", "jitter_num_steps": True}, {"store": False}),
-        ({"per_chain_step_size": True}, {"store_info": False}),
-        ({"adapt_mass_matrix": False}, {}),
-        ({"adapt_step_size": False, "adapt_mass_matrix": False}, {"thin": 2}),
-    ],
-)
-def test_scanned_runs_equal_step_by_step_ones_bit_for_bit(broken_compile, params, options):
-    """hmc's compile=True runs its transitions through HMC.scan (here its eager loop): the
-    warm-up's segments, streamed adaptation, thinning and storage give what sample()'s
-    step-by-step loop gives, draw for draw."""
+FROZEN = {"adapt_step_size": False, "adapt_mass_matrix": False}
+SCANNED = [
+    ("hmc", {}, {"thin": 3}),
+    ("hmc", {"metric": "dense", "jitter_num_steps": True}, {"store": False}),
+    ("hmc", {"per_chain_step_size": True}, {"store_info": False}),
+    ("hmc", {"adapt_mass_matrix": False}, {}),
+    ("hmc", FROZEN, {"thin": 2}),
+    ("chees", {}, {"thin": 3}),
+    ("chees", {"metric": "dense"}, {"store": False}),
+    ("chees", {"per_chain_step_size": True, "length_floor": False}, {"store_info": False}),
+    ("chees", {"adapt_trajectory_length": False}, {}),
+    ("chees", {"adapt_step_size": False, "step_size": 0.3}, {}),
+    ("chees", FROZEN | {"adapt_trajectory_length": False}, {"thin": 2}),  # steps on the host
+]
+
+
+@pytest.mark.parametrize("name, params, options", SCANNED)
+def test_scanned_runs_equal_step_by_step_ones_bit_for_bit(broken_compile, name, params, options):
+    """hmc's and chees's compile=True run their transitions through ``scan`` (here its
+    eager loop): the warm-up's segments, streamed adaptation (ChEES's trajectory length
+    too), thinning and storage give what sample()'s step-by-step loop gives, draw for
+    draw."""
     x0 = torch.randn(6, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     target = from_log_prob(correlated_log_prob)
     runs = []
     for compile in (True, False):
-        sampler = build("hmc", num_steps=3, compile=compile, **params)
+        kind = {"num_steps": 3} if name == "hmc" else {}
+        sampler = build(name, compile=compile, **kind, **params)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             runs.append(
@@ -102,20 +112,27 @@ def test_scanned_runs_equal_step_by_step_ones_bit_for_bit(broken_compile, params
     assert scanned.info.keys() == stepped.info.keys()
     for key, value in stepped.info.items():
         assert torch.equal(scanned.info[key], value), key
-    step = torch.as_tensor(scanned.sampler.step_size), torch.as_tensor(stepped.sampler.step_size)
-    assert torch.equal(*step)
+    for field in ("step_size", "trajectory_length"):
+        if hasattr(stepped.sampler, field):
+            values = (getattr(run.sampler, field) for run in runs)
+            assert torch.equal(*map(torch.as_tensor, values)), field
     assert scanned.sampler.inverse_mass_matrix is not None or not params.get("metric")
 
 
-def test_sample_routes_compiled_hmc_through_scan_unless_a_callback_needs_each_step(
-    broken_compile,
+@pytest.mark.parametrize(
+    "name, one, many",
+    [("hmc", "the HMC transition", "the HMC transitions"),
+     ("chees", "the leapfrog step", "the ChEES transitions")],
+)  # fmt: skip
+def test_sample_routes_compiled_samplers_through_scan_unless_a_callback_needs_each_step(
+    broken_compile, name, one, many
 ):
     x0 = torch.randn(6, 3, dtype=torch.float64)
-    sampler = build("hmc", compile=True)
-    with pytest.warns(RuntimeWarning, match="of the HMC transition failed") as caught:
+    sampler = build(name, compile=True)
+    with pytest.warns(RuntimeWarning, match=f"of {one} failed") as caught:
         sample(correlated_log_prob, sampler, x0, 3, callback=lambda *_: None, progress=False)
     assert len(caught) == 1
-    with pytest.warns(RuntimeWarning, match="of the HMC transitions failed"):
+    with pytest.warns(RuntimeWarning, match=f"of {many} failed"):
         sample(correlated_log_prob, sampler, x0, 3, progress=False)
 
 

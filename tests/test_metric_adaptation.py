@@ -23,7 +23,7 @@ from genmcmc.samplers.adaptation import (
     slow_windows,
     step_size_heuristic,
 )
-from genmcmc.samplers.chees import halton
+from genmcmc.samplers.chees import halton, whiten
 from genmcmc.samplers.metric import Metric
 from genmcmc.targets import Gaussian, from_log_prob
 
@@ -269,6 +269,40 @@ def test_chees_trajectory_length_follows_the_scale(scale):
     )
     kept = genmcmc.sample(target, frozen, x0, 5, num_warmup=200, seed=15, progress=False)
     assert kept.sampler.trajectory_length == 0.3
+
+
+@pytest.mark.parametrize("dense", [False, True])
+def test_whiten_is_the_covariance_in_the_metrics_coordinates(dense):
+    """A covariance whitened by itself is I (dense); by its own diagonal, a correlation."""
+    a = torch.randn(4, 4, generator=generator(30), dtype=F64)
+    covariance = a @ a.T + 0.5 * torch.eye(4, dtype=F64)
+    metric = covariance if dense else covariance.diagonal()
+    whitened = whiten(covariance, metric, dense)
+    if dense:
+        torch.testing.assert_close(whitened, torch.eye(4, dtype=F64))
+    else:
+        d = covariance.diagonal().rsqrt()
+        torch.testing.assert_close(whitened, covariance * d[:, None] * d[None, :])
+        torch.testing.assert_close(whitened.diagonal(), torch.ones(4, dtype=F64))
+
+
+def test_chees_length_floor_is_a_quarter_period_of_the_slow_direction():
+    """On a rotated Gaussian (condition 100) a diagonal metric leaves one slow direction; the
+    floored T is (π/2)√λ_max of the covariance whitened by its diagonal, within 15%.
+    Negative control: ChEES's criterion alone ends below 90% of it."""
+    target = rotated_gaussian(10, 100.0)
+    scale = target.cov.diagonal().rsqrt()
+    whitened = target.cov * scale[:, None] * scale[None, :]
+    floor = 0.5 * math.pi * float(torch.linalg.eigvalsh(whitened)[-1].sqrt())
+    x0 = torch.randn(64, 10, generator=generator(3), dtype=F64)
+
+    def adapted_length(length_floor: bool) -> float:
+        sampler = build("chees", length_floor=length_floor)
+        chains = genmcmc.sample(target, sampler, x0, 5, num_warmup=400, seed=4, progress=False)
+        return chains.sampler.trajectory_length
+
+    assert abs(adapted_length(True) / floor - 1) < 0.15, (adapted_length(True), floor)
+    assert adapted_length(False) < 0.9 * floor
 
 
 def test_chees_jitter_is_halton_and_sets_the_steps():

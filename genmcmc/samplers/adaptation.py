@@ -326,8 +326,14 @@ class WindowAdaptation:
         self.num_warmup = num_warmup
         self.windows = slow_windows(num_warmup) if sampler.adapt_mass_matrix else []
         self.dense = sampler.metric == "dense"
-        self.welford = Welford(x, self.dense)
+        self.full_covariance = self.dense or self.keeps_full_covariance(sampler, x)
+        self.welford = Welford(x, self.full_covariance)
         self.iteration = 0
+
+    def keeps_full_covariance(self, sampler, x: Tensor) -> bool:
+        """Whether the windows' Welford estimate keeps the ``[D, D]`` covariance although the
+        metric is diagonal (a subclass that needs it: ``chees``'s trajectory-length floor)."""
+        return False
 
     def heuristic(self, sampler, state) -> float | Tensor:
         step, grad_evals = step_size_heuristic(sampler, state, self.target, self.generator)
@@ -350,7 +356,7 @@ class WindowAdaptation:
             dual = dual_averaging_update(self.dual.state, accept, self.dual.target_accept)
             step = dual.log_step.exp()
         if self.in_window(self.iteration):
-            welford = welford_update(self.welford.state, state.position, self.dense)
+            welford = welford_update(self.welford.state, state.position, self.full_covariance)
         return self.advance(sampler, state, 1, dual, welford, step)
 
     def segments(self) -> list[tuple[int, int]]:
@@ -382,10 +388,12 @@ class WindowAdaptation:
 
     def end_window(self, sampler, state):
         """Set the metric from the window's draws; restart the step size on it."""
-        n = self.welford.n
-        inverse_mass = regularized_covariance(self.welford.covariance, n, self.dense)
+        n, covariance = self.welford.n, self.welford.covariance
+        if self.full_covariance and not self.dense:
+            covariance = covariance.diagonal().reshape(state.position.shape[1:])
+        inverse_mass = regularized_covariance(covariance, n, self.dense)
         sampler = sampler.with_adapted(inverse_mass_matrix=inverse_mass)
-        self.welford = Welford(state.position, self.dense)
+        self.welford = Welford(state.position, self.full_covariance)
         if self.adapt_step_size:
             step = self.heuristic(sampler, state)
             self.dual.restart(step)

@@ -268,6 +268,8 @@ def _store_info(
     such as ChEES's proposal for its adaptation, are not stored). With ``steps``, the fields
     are ``[K, C]`` (a scan's) and their ``steps`` go to the draws ``draw``."""
     for key, value in info._asdict().items():
+        if value is None:  # a scan's state-shaped fields
+            continue
         if steps is not None:
             value = value[steps]
         if value.ndim != (1 if steps is None else 2):

@@ -65,6 +65,7 @@ from genmcmc.samplers.integrators import (
     Trajectory,
     compiled_leapfrog_step,
     integrate,
+    integrate_while,
     leapfrog_step,
 )
 from genmcmc.samplers.metric import (
@@ -214,48 +215,27 @@ class HMC(Sampler):
                 steps[i] = self._jitter(x, generator)
             noise[i].normal_(generator=generator)
             u[i].uniform_(generator=generator)
-        # Every argument is there in every call, zeros where unused (dynamo fails on a call
-        # that lacks a tensor an earlier graph's guards name), and the Welford update
-        # streams through all of a metric's warm-up, kept inside windows only: one graph
-        # for the whole warm-up.
-        dense = adaptation is not None and adaptation.dense
-        adapt_step_size = adaptation is not None and adaptation.adapt_step_size
-        adapt_metric = adaptation is not None and bool(adaptation.windows)
-        in_window = adapt_metric and adaptation.in_window(adaptation.iteration)
-        dual, t = DualAveraging(1.0, 0.0, x).state[:4], 0
-        if adapt_step_size:
-            dual, t = adaptation.dual.state[:4], adaptation.dual.count
-        welford, n, c = Welford(x, dense).state[1:], 0, len(x)
-        if in_window:
-            welford, n = adaptation.welford.state[1:], adaptation.welford.n
-        dual_schedule = x.new_tensor([dual_averaging_schedule(t + i) for i in range(1, k + 1)])
-        moments_schedule = x.new_tensor([welford_schedule(n + i * c, c) for i in range(k)])
+        streamed = StreamedAdaptation.of(adaptation, x, k)
         settings = HMCScan(
             explicit_metric_of(self, x),
             self.num_steps,
             self.jitter_num_steps,
             self.wrap,
             self.divergence_threshold,
-            adapt_step_size,
+            streamed.adapt_step_size,
             self.target_accept,
-            adapt_metric,
-            dense,
+            streamed.adapt_metric,
+            streamed.dense,
             store,
         )
         eps = torch.as_tensor(self.step_size, dtype=x.dtype, device=x.device)
-        draws = (noise, u, steps, dual_schedule, moments_schedule)
-        if k > 1:  # one graph for every run length (a length of 1 is specialised)
-            for tensor in draws:
-                torch._dynamo.mark_dynamic(tensor, 0)
+        draws = (noise, u, steps, *streamed.schedules)
+        mark_run_length(draws, k)
         state, eps, dual, welford, out = compiled_hmc_scan()(
-            leapfrog_step, target, settings, state, eps, dual, welford, draws
+            leapfrog_step, target, settings, state, eps, streamed.dual, streamed.welford, draws
         )
         info, positions = HMCInfo(*out[:7]), (out[7] if store else None)
-        sampler = self
-        if adaptation is not None:
-            dual = DualAveragingState(*dual, count=None) if adapt_step_size else None
-            welford = WelfordState(None, *welford) if in_window else None
-            sampler = adaptation.advance(self, state, k, dual, welford, eps)
+        sampler = streamed.advance(self, state, k, dual, welford, eps)
         return sampler, state, info, positions
 
     def heuristic_kernel(self) -> HMC:
@@ -323,18 +303,22 @@ def hmc_kernel(
     u: Tensor,
     eps: float | Tensor,
     metric: Metric,
-    num_steps: int,
+    num_steps: int | None,
     steps_per_chain: Tensor | None,
     wrap: bool,
     divergence_threshold: float,
 ) -> tuple[HMCState, HMCInfo, Trajectory]:
     """:func:`hmc_transition` from standard normal ``noise [C, *event]`` (the momentum's)
-    and the Metropolis test's uniforms ``u [C]``, with leapfrog steps ``step``."""
+    and the Metropolis test's uniforms ``u [C]``, with leapfrog steps ``step``
+    (``num_steps=None``: ``steps_per_chain`` alone, by :func:`integrate_while`)."""
     x = state.position
     momentum = metric.momentum(noise)
-    end = integrate(
-        step, target, x, momentum, state.score, eps, metric, num_steps, steps_per_chain, wrap
-    )
+    if num_steps is None:  # steps_per_chain a tensor of each chain's steps (chees's scan)
+        args = (x, momentum, state.score, state.log_prob, eps, metric, steps_per_chain, wrap)
+        end = integrate_while(step, target, *args)
+    else:
+        args = (x, momentum, state.score, eps, metric, num_steps, steps_per_chain, wrap)
+        end = integrate(step, target, *args)
     energy_start = -state.log_prob + metric.kinetic_energy(momentum)
     energy_end = -end.log_prob + metric.kinetic_energy(end.momentum)
     energy_error = energy_end - energy_start
@@ -386,6 +370,60 @@ class HMCScan(NamedTuple):
     adapt_metric: bool  # stream the Welford estimate
     dense: bool  # a dense covariance
     store: bool  # return every transition's position
+
+
+class StreamedAdaptation(NamedTuple):
+    """What a scan of K transitions streams of a :class:`WindowAdaptation` (dual averaging,
+    Welford inside a window): flags, the states' tensors and the host-computed schedules
+    ``[K, 5]`` and ``[K, 2]``. Every tensor is there in every call, zeros where unused
+    (dynamo fails on a call that lacks a tensor an earlier graph's guards name), and the
+    Welford update streams through all of a metric's warm-up, kept inside windows only: one
+    graph for the whole warm-up."""
+
+    adaptation: WindowAdaptation | None
+    adapt_step_size: bool
+    adapt_metric: bool
+    dense: bool  # the Welford estimate keeps the [D, D] covariance
+    in_window: bool
+    dual: tuple[Tensor, ...]  # mu, log_step, log_step_avg, h_avg
+    welford: tuple[Tensor, Tensor]  # mean, m2
+    schedules: tuple[Tensor, Tensor]
+
+    @classmethod
+    def of(cls, adaptation: WindowAdaptation | None, x: Tensor, k: int) -> StreamedAdaptation:
+        dense = adaptation is not None and adaptation.full_covariance
+        adapt_step_size = adaptation is not None and adaptation.adapt_step_size
+        adapt_metric = adaptation is not None and bool(adaptation.windows)
+        in_window = adapt_metric and adaptation.in_window(adaptation.iteration)
+        dual, t = DualAveraging(1.0, 0.0, x).state[:4], 0
+        if adapt_step_size:
+            dual, t = adaptation.dual.state[:4], adaptation.dual.count
+        welford, n, c = Welford(x, dense).state[1:], 0, len(x)
+        if in_window:
+            welford, n = adaptation.welford.state[1:], adaptation.welford.n
+        dual_schedule = x.new_tensor([dual_averaging_schedule(t + i) for i in range(1, k + 1)])
+        moments_schedule = x.new_tensor([welford_schedule(n + i * c, c) for i in range(k)])
+        return cls(
+            adaptation, adapt_step_size, adapt_metric, dense, in_window, tuple(dual),
+            tuple(welford), (dual_schedule, moments_schedule),
+        )  # fmt: skip
+
+    def advance(self, sampler, state, k: int, dual, welford, step_size):
+        """The sampler of the next step after the scan's ``k`` transitions, which ended in
+        ``state`` with the streamed ``dual``, ``welford`` and ``step_size``."""
+        if self.adaptation is None:
+            return sampler
+        dual = DualAveragingState(*dual, count=None) if self.adapt_step_size else None
+        welford = WelfordState(None, *welford) if self.in_window else None
+        return self.adaptation.advance(sampler, state, k, dual, welford, step_size)
+
+
+def mark_run_length(draws: tuple[Tensor, ...], k: int) -> None:
+    """Mark the run length (dim 0 of every draw) dynamic: one graph for every length (a
+    length of 1 is specialised, so it is left alone)."""
+    if k > 1:
+        for tensor in draws:
+            torch._dynamo.mark_dynamic(tensor, 0)
 
 
 def hmc_scan(

@@ -20,15 +20,23 @@ import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
+import torch
 from torch import Tensor
 
-from genmcmc.compiling import compiled
+from genmcmc.compiling import compiled, while_loop
 from genmcmc.samplers.base import per_chain, select
 from genmcmc.samplers.metric import Metric
 from genmcmc.samplers.proposals import wrap_unit
 from genmcmc.targets.base import log_prob_and_score
 
-__all__ = ["leapfrog", "integrate", "leapfrog_step", "compiled_leapfrog_step", "Trajectory"]
+__all__ = [
+    "leapfrog",
+    "integrate",
+    "integrate_while",
+    "leapfrog_step",
+    "compiled_leapfrog_step",
+    "Trajectory",
+]
 
 
 class Trajectory(NamedTuple):
@@ -74,6 +82,31 @@ def integrate(step, target, x, p, s, eps, metric, num_steps, steps_per_chain, wr
             active = steps_per_chain > i
             x, p, s = select(active, x_new, x), select(active, p_new, p), select(active, s_new, s)
             lp = select(active, lp_new, lp)
+    return Trajectory(x, p, lp, s)
+
+
+def integrate_while(step, target, x, p, s, lp, eps, metric, steps_per_chain, wrap) -> Trajectory:
+    """:func:`integrate` with the number of steps a tensor: chain ``c`` takes
+    ``steps_per_chain[c]`` (``[C]`` int, each ≥ 1) steps, the batch as many as the longest,
+    in :func:`~genmcmc.compiling.while_loop` (one compiled graph whatever the number; no host
+    sync then). ``lp [C]``: log p at ``x``. The same values as :func:`integrate`."""
+    longest = steps_per_chain.max()
+
+    def leap(i, x, p, s, lp):
+        x_new, p_new, s_new, lp_new = step(target, x, p, s, eps, metric, wrap)
+        active = steps_per_chain > i
+        moved = (select(active, x_new, x), select(active, p_new, p), select(active, s_new, s))
+        return i + 1, *moved, select(active, lp_new, lp)
+
+    def two_more(i, *_):
+        return i + 2 <= longest
+
+    def more(i, *_):
+        return i < longest
+
+    start = torch.zeros((), dtype=torch.long, device=x.device)
+    carry = while_loop(two_more, lambda *c: leap(*leap(*c)), (start, x, p, s, lp))
+    _, x, p, s, lp = while_loop(more, leap, carry)
     return Trajectory(x, p, lp, s)
 
 

@@ -96,7 +96,8 @@ class Metric:
             self.inverse, self.sqrt = m, m.sqrt()
 
     def _flat(self, fn, v: Tensor) -> Tensor:
-        return fn(v.reshape(v.shape[0], -1)).reshape(v.shape)
+        # contiguous: LAPACK's column-major solutions would sum in another order later
+        return fn(v.reshape(v.shape[0], -1)).contiguous().reshape(v.shape)
 
     def momentum(self, noise: Tensor) -> Tensor:
         """``p ~ N(0, M)`` from standard normal ``noise``: ``L⁻ᵀ ξ`` (dense), ``ξ / √Σ``."""
@@ -144,7 +145,7 @@ class Metric:
         if self.dense:  # L w = v, i.e. the rows solve W Lᵀ = V
             flat = v.reshape(v.shape[0], -1)
             w = torch.linalg.solve_triangular(self.cholesky.T, flat, upper=True, left=False)
-            return w.square().sum(1)
+            return w.contiguous().square().sum(1)  # as _flat: in row order
         return sum_event(v.square() / self.inverse)
 
 
