@@ -214,3 +214,23 @@ def test_compiled_kernels_take_a_new_metric_without_falling_back(name):
         for num_warmup in (40, 10):
             sampler = build(name, compile=True)
             sample(target, sampler, x0, 5, num_warmup=num_warmup, seed=0, progress=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["hmc", "chees"])
+def test_compiled_scans_take_another_target_without_falling_back(name):
+    """Two targets whose log densities close over different tensors, one after the other
+    (as the peers benchmark runs them): the second call recompiles instead of failing over
+    to eager (no two arguments may alias: dynamo fails computing why it recompiles)."""
+    x0 = torch.randn(8, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    first = {"precision": torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)}
+    second = {"features": torch.eye(3, dtype=torch.float64)}
+    targets = (
+        from_log_prob(lambda x: -0.5 * (first["precision"] * x * x).sum(-1)),
+        from_log_prob(lambda x: -0.5 * (x @ second["features"]).square().sum(-1)),
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for target in targets:
+            sampler = build(name, compile=True)
+            sample(target, sampler, x0, 5, num_warmup=30, seed=0, progress=False)

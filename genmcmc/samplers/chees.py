@@ -258,7 +258,8 @@ class ChEES(Sampler):
         steps = torch.zeros((k, 0), dtype=torch.long, device=x.device)
         if frozen:  # as step() counts them, on the host
             steps = torch.tensor([[self.steps_per_chain(h, lp)] * c for h in jitters])
-        lengths = TrajectoryLengthState(length.log(), length, length)  # stand-ins
+        # stand-ins; no two arguments may be one tensor (dynamo then fails on a later call)
+        lengths = TrajectoryLengthState(*(x.new_zeros(()) for _ in range(3)))
         length_schedule, floor = x.new_zeros((k, 3)), x.new_zeros(())
         if adapt_length:
             lengths, floor = adaptation.length, adaptation.floor
@@ -349,8 +350,8 @@ class ChEESAdaptation(WindowAdaptation):
         """Start log T, Adam and the average again from the initial T (at every new metric:
         the optimum T is that of the whitened target, and T adapted to the old metric can be
         far from it — for a badly scaled target, by the ratio of its scales)."""
-        zero = torch.zeros_like(self.initial_log_length)
-        self.length = TrajectoryLengthState(self.initial_log_length, zero, zero)
+        zeros = (torch.zeros_like(self.initial_log_length) for _ in range(2))  # not one tensor
+        self.length = TrajectoryLengthState(self.initial_log_length, *zeros)
         self.length_count = 0
 
     def accept_statistic(self, info: ChEESInfo) -> Tensor:

@@ -88,8 +88,9 @@ def integrate(step, target, x, p, s, eps, metric, num_steps, steps_per_chain, wr
 def integrate_while(step, target, x, p, s, lp, eps, metric, steps_per_chain, wrap) -> Trajectory:
     """:func:`integrate` with the number of steps a tensor: chain ``c`` takes
     ``steps_per_chain[c]`` (``[C]`` int, each ≥ 1) steps, the batch as many as the longest,
-    in :func:`~genmcmc.compiling.while_loop` (one compiled graph whatever the number; no host
-    sync then). ``lp [C]``: log p at ``x``. The same values as :func:`integrate`."""
+    in :func:`~genmcmc.compiling.while_loop` (one compiled graph whatever the number), two
+    steps per iteration (a compiled loop reads its condition on the host every iteration),
+    then the odd one. ``lp [C]``: log p at ``x``. The same values as :func:`integrate`."""
     longest = steps_per_chain.max()
 
     def leap(i, x, p, s, lp):
