@@ -316,7 +316,7 @@ class ChEESAdaptation(WindowAdaptation):
         super().__init__(sampler, state, target, generator, num_warmup)
         x = state.position
         self.adapt_trajectory_length = sampler.adapt_trajectory_length
-        self.max_num_steps, self.learning_rate = sampler.max_num_steps, sampler.learning_rate
+        self.learning_rate = sampler.learning_rate
         length = torch.as_tensor(sampler.trajectory_length, device=x.device, dtype=x.dtype)
         self.initial_log_length = length.log()
         self.floor = torch.zeros_like(length)
