@@ -42,13 +42,7 @@ from torch import Tensor
 from torch.utils._pytree import tree_map
 
 from genmcmc.compiling import compiled, scan
-from genmcmc.samplers.adaptation import (
-    DualAveragingState,
-    WelfordState,
-    WindowAdaptation,
-    dual_averaging_update,
-    welford_update,
-)
+from genmcmc.samplers.adaptation import WindowAdaptation
 from genmcmc.samplers.base import Sampler, per_chain, sum_event
 from genmcmc.samplers.hmc import (
     HMC,
@@ -58,6 +52,8 @@ from genmcmc.samplers.hmc import (
     hmc_transition,
     mark_run_length,
     one_step_hmc,
+    streamed_updates,
+    transition_draws,
 )
 from genmcmc.samplers.integrators import leapfrog_step
 from genmcmc.samplers.metric import (
@@ -242,10 +238,7 @@ class ChEES(Sampler):
         trajectory-length update). Info's state-shaped fields are ``None``."""
         x, lp = state.position, state.log_prob
         k, c = num_transitions, len(x)
-        noise, u = x.new_empty((k, *x.shape)), lp.new_empty((k, c))
-        for i in range(k):  # each transition's draws in step()'s order (as hmc_transition)
-            noise[i].normal_(generator=generator)
-            u[i].uniform_(generator=generator)
+        noise, u = transition_draws(x, lp, k, generator)
         jitters = [halton(state.iteration + i) for i in range(1, k + 1)]
         kind = {"device": x.device, "dtype": x.dtype}
         eps = torch.as_tensor(self.step_size, **kind)
@@ -520,19 +513,13 @@ def chees_scan(
             None, steps, False, settings.divergence_threshold,
         )  # fmt: skip
         info = ChEESInfo(*info, jitter.expand(c), end.position, end.momentum)
+        accept = info.accept_prob
         if settings.adapt_step_size:
-            accept = harmonic_accept(info.accept_prob, info.divergent, settings.per_chain_step_size)
-            dual = DualAveragingState(mu, *dual, count=None)
-            dual = dual_averaging_update(dual, accept, settings.target_accept, dual_schedule)
-            dual = dual[1:4]
-            eps = dual[0].exp()
-        else:  # scan's carry may not return an input
-            eps, dual = eps.clone(), tuple(t.clone() for t in dual)
-        if settings.adapt_metric:
-            welford = WelfordState(None, *welford)
-            welford = welford_update(welford, new.position, settings.dense, moments_schedule)[1:]
-        else:
-            welford = tuple(t.clone() for t in welford)
+            accept = harmonic_accept(accept, info.divergent, settings.per_chain_step_size)
+        eps, dual, welford = streamed_updates(
+            settings, mu, eps, dual, welford, accept, new.position,
+            dual_schedule, moments_schedule,
+        )  # fmt: skip
         if settings.adapt_length:
             lengths = TrajectoryLengthState(*lengths)
             lengths = trajectory_length_update(

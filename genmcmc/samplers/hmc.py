@@ -208,13 +208,13 @@ class HMC(Sampler):
         [K, C, *event] or None)``."""
         x = state.position
         k = num_transitions
-        noise, u = x.new_empty((k, *x.shape)), state.log_prob.new_empty((k, len(x)))
         steps = x.new_empty((k, len(x) if self.jitter_num_steps else 0), dtype=torch.long)
-        for i in range(k):  # each transition's draws in step()'s order (as randn_like, uniform)
-            if self.jitter_num_steps:
-                steps[i] = self._jitter(x, generator)
-            noise[i].normal_(generator=generator)
-            u[i].uniform_(generator=generator)
+
+        def jitter(i: int) -> None:  # drawn before the momentum, as in step()
+            steps[i] = self._jitter(x, generator)
+
+        jittered = jitter if self.jitter_num_steps else None
+        noise, u = transition_draws(x, state.log_prob, k, generator, jittered)
         streamed = StreamedAdaptation.of(adaptation, x, k)
         settings = HMCScan(
             explicit_metric_of(self, x),
@@ -418,6 +418,44 @@ class StreamedAdaptation(NamedTuple):
         return self.adaptation.advance(sampler, state, k, dual, welford, step_size)
 
 
+def transition_draws(
+    x: Tensor, log_prob: Tensor, k: int, generator: torch.Generator, before=None
+) -> tuple[Tensor, Tensor]:
+    """The momentum noise ``[K, C, *event]`` and Metropolis uniforms ``[K, C]`` of ``k``
+    transitions, drawn transition by transition in ``hmc_transition``'s order (``before(i)``
+    draws what a transition draws first): the stream of as many ``step`` calls."""
+    noise, u = x.new_empty((k, *x.shape)), log_prob.new_empty((k, len(x)))
+    for i in range(k):
+        if before is not None:
+            before(i)
+        noise[i].normal_(generator=generator)
+        u[i].uniform_(generator=generator)
+    return noise, u
+
+
+def streamed_updates(
+    settings, mu, eps, dual, welford, accept, position, dual_schedule, moments_schedule
+) -> tuple[Tensor, tuple[Tensor, ...], tuple[Tensor, Tensor]]:
+    """One transition's :class:`StreamedAdaptation` inside a scan's body: with
+    ``settings.adapt_step_size`` the dual averaging on ``accept [C]`` (``dual``: its
+    ``log_step, log_step_avg, h_avg``; ``mu`` constant) and the next step size; with
+    ``settings.adapt_metric`` the Welford update (``mean, m2``) by ``position``. Returns
+    ``(eps, dual, welford)``, copies where unchanged (scan's carry may not return an
+    input)."""
+    if settings.adapt_step_size:
+        state = DualAveragingState(mu, *dual, count=None)
+        dual = dual_averaging_update(state, accept, settings.target_accept, dual_schedule)[1:4]
+        eps = dual[0].exp()
+    else:
+        eps, dual = eps.clone(), tuple(t.clone() for t in dual)
+    if settings.adapt_metric:
+        state = WelfordState(None, *welford)
+        welford = welford_update(state, position, settings.dense, moments_schedule)[1:]
+    else:
+        welford = tuple(t.clone() for t in welford)
+    return eps, dual, welford
+
+
 def mark_run_length(draws: tuple[Tensor, ...], k: int) -> None:
     """Mark the run length (dim 0 of every draw) dynamic: one graph for every length (a
     length of 1 is specialised, so it is left alone)."""
@@ -462,18 +500,10 @@ def hmc_scan(
             settings.wrap,
             settings.divergence_threshold,
         )
-        if settings.adapt_step_size:
-            dual = DualAveragingState(mu, *dual, count=None)
-            accept, goal = info.accept_prob, settings.target_accept
-            dual = dual_averaging_update(dual, accept, goal, dual_schedule)[1:4]
-            eps = dual[0].exp()
-        else:  # scan's carry may not return an input
-            eps, dual = eps.clone(), tuple(t.clone() for t in dual)
-        if settings.adapt_metric:
-            welford = WelfordState(None, *welford)
-            welford = welford_update(welford, new.position, settings.dense, moments_schedule)[1:]
-        else:
-            welford = tuple(t.clone() for t in welford)
+        eps, dual, welford = streamed_updates(
+            settings, mu, eps, dual, welford, info.accept_prob, new.position,
+            dual_schedule, moments_schedule,
+        )  # fmt: skip
         info = info._replace(num_integration_steps=info.num_integration_steps.clone())  # an input
         out = (*info, new.position.clone()) if settings.store else tuple(info)
         return (tuple(new), eps, dual, welford), out
