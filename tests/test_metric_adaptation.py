@@ -23,7 +23,7 @@ from genmcmc.samplers.adaptation import (
     slow_windows,
     step_size_heuristic,
 )
-from genmcmc.samplers.chees import halton, whiten
+from genmcmc.samplers.chees import ChEESAdaptation, halton, whiten
 from genmcmc.samplers.metric import Metric
 from genmcmc.targets import Gaussian, from_log_prob
 
@@ -303,6 +303,21 @@ def test_chees_length_floor_is_a_quarter_period_of_the_slow_direction():
 
     assert abs(adapted_length(True) / floor - 1) < 0.15, (adapted_length(True), floor)
     assert adapted_length(False) < 0.9 * floor
+
+
+@pytest.mark.parametrize("restarts", [False, True])
+def test_chees_step_size_reaches_its_harmonic_goal(restarts, monkeypatch):
+    """ChEES's one dual averaging through the warm-up leaves the draws' harmonic-mean
+    acceptance within 0.1 of its 0.651 goal. Negative control: restarting it at each new
+    metric, as Stan does, leaves too short a terminal window for the noisy harmonic mean of
+    64 chains: the draws accept more than 0.1 above the goal."""
+    monkeypatch.setattr(ChEESAdaptation, "restarts_step_size", restarts)
+    target = rotated_gaussian(10, 100.0)
+    x0 = torch.randn(64, 10, generator=generator(3), dtype=F64)
+    chains = genmcmc.sample(target, build("chees"), x0, 200, num_warmup=400, seed=4, progress=False)
+    accept = chains.info["accept_prob"]
+    harmonic = float((1 / (1 / accept).mean(1)).mean())
+    assert (abs(harmonic - 0.651) < 0.1) != restarts, harmonic
 
 
 def test_chees_jitter_is_halton_and_sets_the_steps():

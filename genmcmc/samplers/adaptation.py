@@ -312,6 +312,10 @@ class WindowAdaptation:
     The covariance pools every chain's draws (C times the draws of one chain).
     """
 
+    restarts_step_size: bool = True
+    """Whether each window's end restarts the dual averaging from the step-size heuristic on
+    the new metric (Stan); otherwise one dual averaging runs through the whole warm-up."""
+
     def __init__(self, sampler, state, target, generator: torch.Generator, num_warmup: int):
         x = state.position
         self.target, self.generator = target, generator
@@ -394,7 +398,7 @@ class WindowAdaptation:
         inverse_mass = regularized_covariance(covariance, n, self.dense)
         sampler = sampler.with_adapted(inverse_mass_matrix=inverse_mass)
         self.welford = Welford(state.position, self.full_covariance)
-        if self.adapt_step_size:
+        if self.adapt_step_size and self.restarts_step_size:
             step = self.heuristic(sampler, state)
             self.dual.restart(step)
             sampler = sampler.with_adapted(step_size=step)

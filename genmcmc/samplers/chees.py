@@ -8,9 +8,10 @@ number of steps, so no lane of a batched evaluation idles (NUTS's ragged trees k
 waiting for the deepest tree); this is the adaptation made for hundreds of chains on one
 accelerator.
 
-Warm-up (:class:`ChEESAdaptation`) is ``hmc``'s windowed adaptation with two changes from the
-paper: the step size follows the *harmonic* mean of the chains' acceptance probabilities
-toward 0.651 (Beskos et al. 2013's optimum, https://arxiv.org/abs/1001.4460), and ``log T``
+Warm-up (:class:`ChEESAdaptation`) is ``hmc``'s windowed adaptation with two changes:
+the step size follows the *harmonic* mean of the chains' acceptance probabilities
+toward 0.651 (Beskos et al. 2013's optimum, https://arxiv.org/abs/1001.4460) by one dual
+averaging through the whole warm-up (no restart at a new metric), and ``log T``
 climbs the ChEES criterion — the change in the expected squared distance of the chains from
 their mean, ``¼ E[(|x' − E x'|² − |x − E x|²)²]`` — by Adam on an unbiased per-transition
 gradient estimate from all chains (``β₁ = 0, β₂ = 0.95``, learning rate 0.025, steps clipped
@@ -303,7 +304,14 @@ class ChEES(Sampler):
 
 class ChEESAdaptation(WindowAdaptation):
     """Stan's windows for the metric, dual averaging of the step size on the harmonic-mean
-    acceptance, and Adam ascent of log T on the ChEES criterion."""
+    acceptance, and Adam ascent of log T on the ChEES criterion.
+
+    One dual averaging runs through the whole warm-up, as BlackJAX's ``chees_adaptation``:
+    the harmonic mean of 64 chains' acceptance is too noisy for a restart to settle in Stan's
+    50-step terminal window (restarting, the 500-step warm-up of the benchmark's targets
+    ended 0.07–0.29 above the 0.651 it aims at, and used up to 29% more gradients per ESS)."""
+
+    restarts_step_size = False
 
     def __init__(self, sampler: ChEES, state, target, generator, num_warmup: int):
         super().__init__(sampler, state, target, generator, num_warmup)
