@@ -197,17 +197,19 @@ class ChEES(Sampler):
         steps = self.steps_per_chain(jitter, like)
         if isinstance(steps, int):
             return steps, None
+        if not steps.ndim:
+            return int(steps), None
         return int(steps.max()), steps
 
     def steps_per_chain(self, jitter: float, like: Tensor) -> int | Tensor:
         """:meth:`num_steps`' count without a sync: an int for float parameters, else the
-        ``[C]`` tensor of :func:`chees_steps`."""
+        tensor of :func:`chees_steps` (``[C]`` for a per-chain step size)."""
         eps, length = self.step_size, self.trajectory_length
         if not isinstance(eps, Tensor) and not isinstance(length, Tensor):
             return min(max(math.ceil(jitter * length / eps), 1), self.max_num_steps)
         kind = {"device": like.device, "dtype": like.dtype}
         jitter, length, eps = (torch.as_tensor(v, **kind) for v in (jitter, length, eps))
-        return chees_steps(jitter, length, eps, self.max_num_steps, like.shape[0])
+        return chees_steps(jitter, length, eps, self.max_num_steps)
 
     def step(
         self, state: ChEESState, target: object, generator: torch.Generator
@@ -238,7 +240,7 @@ class ChEES(Sampler):
         (each transition's leapfrog steps in a while loop; with ``adaptation`` also its
         trajectory-length update). Info's state-shaped fields are ``None``."""
         x, lp = state.position, state.log_prob
-        k, c = num_transitions, len(x)
+        k = num_transitions
         noise, u = transition_draws(x, lp, k, generator)
         jitters = [halton(state.iteration + i) for i in range(1, k + 1)]
         kind = {"device": x.device, "dtype": x.dtype}
@@ -249,9 +251,9 @@ class ChEES(Sampler):
         frozen = not isinstance(self.step_size, Tensor) and not isinstance(
             self.trajectory_length, Tensor
         )
-        steps = torch.zeros((k, 0), dtype=torch.long, device=x.device)
+        steps = torch.zeros(k, dtype=torch.long)
         if frozen:  # as step() counts them, on the host
-            steps = torch.tensor([[self.steps_per_chain(h, lp)] * c for h in jitters])
+            steps = torch.tensor([self.steps_per_chain(h, lp) for h in jitters])
         # stand-ins; no two arguments may be one tensor (dynamo then fails on a later call)
         lengths = TrajectoryLengthState(*(x.new_zeros(()) for _ in range(3)))
         length_schedule, floor = x.new_zeros((k, 3)), x.new_zeros(())
@@ -411,10 +413,10 @@ def whiten(covariance: Tensor, inverse_mass_matrix: Tensor, dense: bool) -> Tens
     return torch.linalg.solve_triangular(factor, half.T, upper=False)
 
 
-def chees_steps(jitter: Tensor, length: Tensor, eps: Tensor, max_num_steps: int, c: int) -> Tensor:
-    """Each chain's leapfrog steps ``ceil(h T / ε)`` within ``1..max_num_steps``, ``[C]``
-    int64 (``eps`` 0-d or ``[C]``)."""
-    return torch.ceil(jitter * length / eps).clamp(1, max_num_steps).long().expand(c)
+def chees_steps(jitter: Tensor, length: Tensor, eps: Tensor, max_num_steps: int) -> Tensor:
+    """The leapfrog steps ``ceil(h T / ε)`` within ``1..max_num_steps``, int64 of ``eps``'s
+    shape: 0-d (all chains alike) or ``[C]`` (a per-chain step size)."""
+    return torch.ceil(jitter * length / eps).clamp(1, max_num_steps).long()
 
 
 def harmonic_accept(accept_prob: Tensor, divergent: Tensor, per_chain: bool) -> Tensor:
@@ -499,7 +501,7 @@ def chees_scan(
     draws: tuple[Tensor, ...],
 ):
     """K ChEES transitions by :func:`~genmcmc.compiling.scan`, from ``draws = (noise
-    [K, C, *event], u [K, C], jitter [K], steps [K, C] (used unless counted), dual-averaging
+    [K, C, *event], u [K, C], jitter [K], steps [K] (used unless counted), dual-averaging
     schedule [K, 5], Welford schedule [K, 2], length schedule [K, 3])``: as ``hmc``'s
     :func:`~genmcmc.samplers.hmc.hmc_scan`, the steps ``ceil(h T / ε)`` counted in the loop
     from ``length`` (or the streamed ``lengths``, floored at ``floor``) and the step size,
@@ -514,7 +516,7 @@ def chees_scan(
         c = noise.shape[0]
         if settings.count_steps:
             t = torch.maximum(lengths[0].exp(), floor) if settings.adapt_length else length
-            steps = chees_steps(jitter, t, eps, settings.max_num_steps, c)
+            steps = chees_steps(jitter, t, eps, settings.max_num_steps)
         x = state[0]
         new, info, end = hmc_kernel(
             step, target, HMCState(*state), noise, u, per_chain(eps, noise), settings.metric,

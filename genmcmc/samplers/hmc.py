@@ -313,7 +313,7 @@ def hmc_kernel(
     (``num_steps=None``: ``steps_per_chain`` alone, by :func:`integrate_while`)."""
     x = state.position
     momentum = metric.momentum(noise)
-    if num_steps is None:  # steps_per_chain a tensor of each chain's steps (chees's scan)
+    if num_steps is None:  # steps_per_chain: a tensor count, 0-d or per chain (chees's scan)
         args = (x, momentum, state.score, state.log_prob, eps, metric, steps_per_chain, wrap)
         end = integrate_while(step, target, *args)
     else:
@@ -332,6 +332,7 @@ def hmc_kernel(
     )
     if steps_per_chain is None:
         steps_per_chain = torch.full((x.shape[0],), num_steps, device=x.device)
+    steps_per_chain = steps_per_chain.expand(x.shape[0])  # 0-d: all chains alike
     info = HMCInfo(
         accept_prob,
         accepted,

@@ -85,30 +85,59 @@ def integrate(step, target, x, p, s, eps, metric, num_steps, steps_per_chain, wr
     return Trajectory(x, p, lp, s)
 
 
-def integrate_while(step, target, x, p, s, lp, eps, metric, steps_per_chain, wrap) -> Trajectory:
-    """:func:`integrate` with the number of steps a tensor: chain ``c`` takes
-    ``steps_per_chain[c]`` (``[C]`` int, each ≥ 1) steps, the batch as many as the longest,
-    in :func:`~genmcmc.compiling.while_loop` (one compiled graph whatever the number), two
-    steps per iteration (a compiled loop reads its condition on the host every iteration),
-    then the odd one. ``lp [C]``: log p at ``x``. The same values as :func:`integrate`."""
-    longest = steps_per_chain.max()
+SHARED_UNROLL = (4, 2, 1)
+"""Leapfrog steps per iteration of :func:`integrate_while`'s loops for a count shared by all
+chains: as many fours as fit, then at most one two and one one. A compiled loop costs about
+a third of a step per iteration (it reads its condition on the host), so fewer, longer
+iterations are cheaper (on the benchmark's rotated Gaussian, 64 chains: 64 µs per step
+against 76 µs for masked pairs and 51 µs unrolled)."""
+
+
+def integrate_while(step, target, x, p, s, lp, eps, metric, steps, wrap) -> Trajectory:
+    """:func:`integrate` with the number of steps a tensor, in
+    :func:`~genmcmc.compiling.while_loop` (one compiled graph whatever the number):
+    ``steps`` 0-d (≥ 1) for all chains alone, in loops of :data:`SHARED_UNROLL` steps, or
+    ``[C]`` for each chain its own, the batch as many as the longest (two steps per
+    iteration, then the odd one; the finished chains' values kept by masks). ``lp [C]``:
+    log p at ``x``. The same values as :func:`integrate`."""
 
     def leap(i, x, p, s, lp):
-        x_new, p_new, s_new, lp_new = step(target, x, p, s, eps, metric, wrap)
-        active = steps_per_chain > i
-        moved = (select(active, x_new, x), select(active, p_new, p), select(active, s_new, s))
-        return i + 1, *moved, select(active, lp_new, lp)
+        return i + 1, *step(target, x, p, s, eps, metric, wrap)
 
-    def two_more(i, *_):
-        return i + 2 <= longest
-
-    def more(i, *_):
-        return i < longest
-
-    start = torch.zeros((), dtype=torch.long, device=x.device)
-    carry = while_loop(two_more, lambda *c: leap(*leap(*c)), (start, x, p, s, lp))
-    _, x, p, s, lp = while_loop(more, leap, carry)
+    if steps.ndim:
+        leap = _masked(leap, steps)
+        sizes, steps = (2, 1), steps.max()
+    else:
+        sizes = SHARED_UNROLL
+    carry = (torch.zeros((), dtype=torch.long, device=x.device), x, p, s, lp)
+    for size in sizes:
+        carry = while_loop(_fits(size, steps), _repeated(leap, size), carry)
+    _, x, p, s, lp = carry
     return Trajectory(x, p, lp, s)
+
+
+def _masked(leap: Callable, steps_per_chain: Tensor) -> Callable:
+    """``leap`` that leaves the chains past their own number of steps where they are."""
+
+    def masked(i, *old):
+        _, *new = leap(i, *old)
+        active = steps_per_chain > i
+        return i + 1, *(select(active, n, o) for n, o in zip(new, old, strict=True))
+
+    return masked
+
+
+def _fits(size: int, steps: Tensor) -> Callable:
+    return lambda i, *_: i + size <= steps
+
+
+def _repeated(leap: Callable, size: int) -> Callable:
+    def body(*carry):
+        for _ in range(size):
+            carry = leap(*carry)
+        return carry
+
+    return body
 
 
 def leapfrog_step(
