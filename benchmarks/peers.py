@@ -230,15 +230,19 @@ AOT_TIMING = (
 
 def _compile_and_time(fn, *args):
     """Compile ``jax.jit(fn)`` ahead of time; return (outputs as numpy, median seconds of
-    ``REPEATS`` calls)."""
+    ``REPEATS`` calls, a function that runs the compiled executable again and blocks)."""
     jax = _jax()
     compiled = jax.jit(fn).lower(*args).compile()
+
+    def rerun():
+        return jax.block_until_ready(compiled(*args))
+
     times = []
     for _ in range(REPEATS):
         start = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
+        out = rerun()
         times.append(time.perf_counter() - start)
-    return jax.tree.map(np.asarray, out), float(np.median(times))
+    return jax.tree.map(np.asarray, out), float(np.median(times)), rerun
 
 
 # --- NumPyro -------------------------------------------------------------------------------
@@ -306,7 +310,7 @@ def _run_numpyro(algo, target, num_chains, num_warmup, num_samples, seed, x0, **
     run, args, config = numpyro_vectorized(
         algo, target, num_chains, num_warmup, num_samples, seed, x0, record, **opts
     )
-    (warm, out), wall_s = _compile_and_time(run, *args)
+    (warm, out), wall_s, _ = _compile_and_time(run, *args)
     _, warm_steps, _, warm_divergent, _ = warm
     draws, steps, accept, divergent, step_size = out
     step_size = step_size[-1]
@@ -426,7 +430,7 @@ def run_blackjax_nuts(
         return draws, warm, params["step_size"]
 
     x0 = jax.numpy.asarray(_start(target, num_chains, x0, seed))
-    out, wall_s = _compile_and_time(run, jax.random.key(seed), x0)
+    out, wall_s, _ = _compile_and_time(run, jax.random.key(seed), x0)
     (draws, steps, accept, divergent), (warm_steps, warm_divergent), step_size = out
     settings = {
         "kernel": "blackjax.nuts (max_num_doublings 10)",
@@ -462,7 +466,8 @@ def run_blackjax_chees(
     of leapfrog steps is jittered by a Halton sequence in the iteration index, shared by all
     chains. ``mass_matrix_estimation="diagonal"`` (opt-in in BlackJAX 1.7, whose default
     ``None`` keeps the identity) pools all chains into one diagonal mass matrix, like the
-    other peers' diagonal adaptation. ``num_grad_evals`` from ``info.num_integration_steps``.
+    other peers' diagonal adaptation. ``num_grad_evals`` from ``info.num_integration_steps``;
+    ``rerun()`` runs the compiled warm-up and sampling again (the same outputs).
     """
     jax = _jax()
     import blackjax
@@ -501,7 +506,7 @@ def run_blackjax_chees(
         return draws, warm, params["step_size"], mean_steps
 
     x0 = jax.numpy.asarray(_start(target, num_chains, x0, seed))
-    out, wall_s = _compile_and_time(run, jax.random.key(seed), x0)
+    out, wall_s, rerun = _compile_and_time(run, jax.random.key(seed), x0)
     (draws, steps, accept, divergent), (warm_steps, warm_divergent), step_size, mean_steps = out
     settings = {
         "kernel": "blackjax.dynamic_hmc with chees_adaptation's parameters",
@@ -518,6 +523,7 @@ def run_blackjax_chees(
         step_size=step_size, settings=settings,
         mean_num_integration_steps=float(mean_steps),
         trajectory_length=float(mean_steps * step_size),
+        rerun=rerun,
     )  # fmt: skip
 
 

@@ -540,6 +540,58 @@ def peer_section(cfg) -> list[str]:
     return out + mala
 
 
+INTERLEAVED_RUNS = ("genmcmc chees, compiled", "genmcmc hmc (10 steps), compiled")
+INTERLEAVED_ROUNDS = (9, 2)  # full run, --quick
+
+
+def interleaved_section(cfg, rounds: int) -> list[str]:
+    """The rotated Gaussian's closest race (section 5's settings): genmcmc's compiled
+    ``chees`` and ``hmc`` and BlackJAX's ChEES, one run of each in turn in one process, the
+    median of ``rounds`` rounds, so that a slow spell of the machine slows all alike."""
+    import peers
+
+    peers.REPEATS = 1
+    target = next(t for t in peers.targets() if t.name == "gaussian_rotated")
+    x0 = torch.from_numpy(peers.initial_positions(cfg.chains, target.dim, 0))
+    density = from_log_prob(target.torch_log_density())
+    runs, outputs = {}, {}
+    for label in INTERLEAVED_RUNS:
+        name, params = GENMCMC_RUNS[label]
+        sample(density, build(name, **params), x0, 10, num_warmup=50, seed=0, progress=False)
+        settings = {"num_warmup": cfg.warmup, "seed": 0, "progress": False}
+        runs[label] = functools.partial(
+            sample, density, build(name, **params), x0, cfg.draws, **settings
+        )
+    bj = peers.run_blackjax_chees(target, cfg.chains, cfg.warmup, cfg.draws)
+    runs["blackjax chees"] = bj["rerun"]
+    times = {label: [] for label in runs}
+    for _ in range(rounds):
+        for label, run in runs.items():
+            start = time.perf_counter()
+            outputs[label] = run()
+            times[label].append(time.perf_counter() - start)
+    draws = {label: outputs[label].samples for label in INTERLEAVED_RUNS}
+    draws["blackjax chees"] = torch.from_numpy(bj["draws"])
+    rows, ess_s = [], {}
+    for label, seconds in times.items():
+        median = sorted(seconds)[len(seconds) // 2]
+        ess = float(diagnostics.ess_bulk(draws[label].double()).min())
+        ess_s[label] = ess / median
+        spread = f"{min(seconds):.2f}–{max(seconds):.2f}"
+        rows.append([label, f"{median:.2f}", spread, f"{ess:.0f}", f"{ess_s[label]:.0f}"])
+    for row in rows:
+        row.append(f"{ess_s[row[0]] / ess_s['blackjax chees']:.2f}x")
+    text = (
+        f"`gaussian_rotated`, {cfg.chains} chains, {cfg.warmup} + {cfg.draws} steps, float32, "
+        "section 5's starts and seed; genmcmc compiled after a 50 + 10-step untimed run, "
+        "BlackJAX's warm-up and sampling one executable compiled ahead of time; then "
+        f"{rounds} rounds of one run of each in turn, in one process. Seconds: the median "
+        f"(and range) of the rounds. Load average after: {loadavg()}."
+    )
+    header = "sampler|seconds|range|min ESS|min ESS/s|ESS/s vs BlackJAX ChEES"
+    return section("## 6. The rotated Gaussian, interleaved", text, header, rows)
+
+
 def mala_vs_blackjax(cfg) -> list[str]:
     """MALA chain-steps/s at 4096 x 100 (N(0, I), autograd / jax.grad), the same step size."""
     import peers
@@ -612,6 +664,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--peers", action="store_true", help="only section 5, against NumPyro/BlackJAX/Pyro"
     )
+    parser.add_argument(
+        "--interleaved",
+        action="store_true",
+        help="only section 6, the rotated Gaussian against BlackJAX's ChEES, interleaved",
+    )
     args = parser.parse_args(argv)
     if args.device == "cuda" and not torch.cuda.is_available():
         parser.error("--device cuda: CUDA is not available")
@@ -621,6 +678,17 @@ def main(argv: list[str] | None = None) -> int:
     command = " ".join(["python benchmarks/samplers.py", *(sys.argv[1:] if argv is None else argv)])
     lines = header(command, device)
     lines += ["**Quick smoke run: short timings, not for comparison.**", ""] * args.quick
+    if args.interleaved:  # its own block, as --peers's
+        cfg = SimpleNamespace(**{k: v[args.quick] for k, v in PEER_SETTINGS.items()})
+        section6 = interleaved_section(cfg, INTERLEAVED_ROUNDS[args.quick])
+        block = section6[:2] + lines[2:] + section6[2:]
+        block.append(f"Total {time.perf_counter() - began:.0f} s.")
+        report = "\n".join(block)
+        print(report)
+        if output:
+            write_block(Path(output), "interleaved", report)
+            print(f"wrote the interleaved block of {output}", file=sys.stderr)
+        return 0
     if args.peers:  # its own block: section 5's title, then this run's header lines
         cfg = SimpleNamespace(**{k: v[args.quick] for k, v in PEER_SETTINGS.items()})
         peers = peer_section(cfg)

@@ -87,10 +87,11 @@ def integrate(step, target, x, p, s, eps, metric, num_steps, steps_per_chain, wr
 
 SHARED_UNROLL = (4, 2, 1)
 """Leapfrog steps per iteration of :func:`integrate_while`'s loops for a count shared by all
-chains: as many fours as fit, then at most one two and one one. A compiled loop costs about
-a third of a step per iteration (it reads its condition on the host), so fewer, longer
-iterations are cheaper (on the benchmark's rotated Gaussian, 64 chains: 64 µs per step
-against 76 µs for masked pairs and 51 µs unrolled)."""
+chains: as many fours as fit, then at most one two and one one. A compiled loop reads its
+condition on the host every iteration; on the benchmark's rotated Gaussian (64 chains) the
+loops alone cost 64 µs per step, against 76 µs in masked pairs and 51 µs unrolled; in whole
+transitions (4, 2, 1), (4, 1), (2, 1) and (8, 4, 2, 1) are within noise, single steps 10%
+slower."""
 
 
 def integrate_while(step, target, x, p, s, lp, eps, metric, steps, wrap) -> Trajectory:
