@@ -66,11 +66,14 @@ bench: install bench-peers
 bench-quick: install-bench
 	$(PYTHON) benchmarks/samplers.py --quick
 	$(PYTHON) benchmarks/samplers.py --peers --quick
+	$(PYTHON) benchmarks/samplers.py --interleaved --quick
 	$(PYTHON) benchmarks/optim.py --quick
 	$(PYTHON) benchmarks/generative.py --quick --work-dir /tmp/genmcmc_bench_quick
 	$(PYTHON) benchmarks/loops.py --quick --work-dir /tmp/genmcmc_bench_quick/loops
 	$(PYTHON) benchmarks/render.py --quick
 
-# NUTS / ChEES / HMC / MALA against NumPyro, BlackJAX and Pyro (about 30 minutes on 2 cores).
+# NUTS / ChEES / HMC / MALA against NumPyro, BlackJAX and Pyro (about 35 minutes on 2 cores), then
+# the rotated Gaussian against BlackJAX's ChEES interleaved (2 minutes).
 bench-peers: install-bench
 	$(PYTHON) benchmarks/samplers.py --peers
+	$(PYTHON) benchmarks/samplers.py --interleaved
