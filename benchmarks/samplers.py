@@ -678,27 +678,19 @@ def main(argv: list[str] | None = None) -> int:
     command = " ".join(["python benchmarks/samplers.py", *(sys.argv[1:] if argv is None else argv)])
     lines = header(command, device)
     lines += ["**Quick smoke run: short timings, not for comparison.**", ""] * args.quick
-    if args.interleaved:  # its own block, as --peers's
+    if args.interleaved or args.peers:  # its own block: the section's title, then the header
         cfg = SimpleNamespace(**{k: v[args.quick] for k, v in PEER_SETTINGS.items()})
-        section6 = interleaved_section(cfg, INTERLEAVED_ROUNDS[args.quick])
-        block = section6[:2] + lines[2:] + section6[2:]
-        block.append(f"Total {time.perf_counter() - began:.0f} s.")
-        report = "\n".join(block)
-        print(report)
-        if output:
-            write_block(Path(output), "interleaved", report)
-            print(f"wrote the interleaved block of {output}", file=sys.stderr)
-        return 0
-    if args.peers:  # its own block: section 5's title, then this run's header lines
-        cfg = SimpleNamespace(**{k: v[args.quick] for k, v in PEER_SETTINGS.items()})
-        peers = peer_section(cfg)
-        block = peers[:2] + lines[2:] + peers[2:]
+        if args.interleaved:
+            name, own = "interleaved", interleaved_section(cfg, INTERLEAVED_ROUNDS[args.quick])
+        else:
+            name, own = "peers", peer_section(cfg)
+        block = own[:2] + lines[2:] + own[2:]
         block.append(f"Total {time.perf_counter() - began:.0f} s; load average: {loadavg()}.")
         report = "\n".join(block)
         print(report)
         if output:
-            write_block(Path(output), "peers", report)
-            print(f"wrote the peers block of {output}", file=sys.stderr)
+            write_block(Path(output), name, report)
+            print(f"wrote the {name} block of {output}", file=sys.stderr)
         return 0
     cfg = SimpleNamespace(**{name: values[args.quick] for name, values in SETTINGS.items()})
     lines += throughput(cfg, device) + hmc_efficiency(cfg, device) + mala_overhead(cfg, device)

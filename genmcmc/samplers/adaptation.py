@@ -391,7 +391,8 @@ class WindowAdaptation:
         return sampler
 
     def end_window(self, sampler, state):
-        """Set the metric from the window's draws; restart the step size on it."""
+        """Set the metric from the window's draws; restart the step size on it (with
+        :attr:`restarts_step_size`)."""
         n, covariance = self.welford.n, self.welford.covariance
         if self.full_covariance and not self.dense:
             covariance = covariance.diagonal().reshape(state.position.shape[1:])

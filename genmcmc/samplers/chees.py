@@ -75,6 +75,7 @@ __all__ = [
     "chees_scan",
     "chees_steps",
     "compiled_chees_scan",
+    "floored_length",
     "halton",
     "harmonic_accept",
     "trajectory_length_update",
@@ -201,11 +202,18 @@ class ChEES(Sampler):
             return int(steps), None
         return int(steps.max()), steps
 
+    @property
+    def counts_on_host(self) -> bool:
+        """Float (frozen) step size and T: the number of steps is known without a sync."""
+        return not isinstance(self.step_size, Tensor) and not isinstance(
+            self.trajectory_length, Tensor
+        )
+
     def steps_per_chain(self, jitter: float, like: Tensor) -> int | Tensor:
         """:meth:`num_steps`' count without a sync: an int for float parameters, else the
         tensor of :func:`chees_steps` (``[C]`` for a per-chain step size)."""
         eps, length = self.step_size, self.trajectory_length
-        if not isinstance(eps, Tensor) and not isinstance(length, Tensor):
+        if self.counts_on_host:
             return min(max(math.ceil(jitter * length / eps), 1), self.max_num_steps)
         kind = {"device": like.device, "dtype": like.dtype}
         jitter, length, eps = (torch.as_tensor(v, **kind) for v in (jitter, length, eps))
@@ -248,9 +256,7 @@ class ChEES(Sampler):
         length = torch.as_tensor(self.trajectory_length, **kind)
         streamed = StreamedAdaptation.of(adaptation, x, k)
         adapt_length = adaptation is not None and adaptation.adapt_trajectory_length
-        frozen = not isinstance(self.step_size, Tensor) and not isinstance(
-            self.trajectory_length, Tensor
-        )
+        frozen = self.counts_on_host
         steps = torch.zeros(k, dtype=torch.long)
         if frozen:  # as step() counts them, on the host
             steps = torch.tensor([self.steps_per_chain(h, lp) for h in jitters])
@@ -346,8 +352,7 @@ class ChEESAdaptation(WindowAdaptation):
         return sampler.length_floor and x[0].numel() <= FLOOR_MAX_SIZE
 
     def consumed_length(self, log_length: Tensor) -> Tensor:
-        """The trajectory length the kernel uses: ``exp(log_length)``, floored."""
-        return torch.maximum(log_length.exp(), self.floor)
+        return floored_length(log_length, self.floor)
 
     def _restart_length(self) -> None:
         """Start log T, Adam and the average again from the initial T (at every new metric:
@@ -411,6 +416,11 @@ def whiten(covariance: Tensor, inverse_mass_matrix: Tensor, dense: bool) -> Tens
     factor = torch.linalg.cholesky(inverse_mass_matrix)
     half = torch.linalg.solve_triangular(factor, covariance, upper=False)
     return torch.linalg.solve_triangular(factor, half.T, upper=False)
+
+
+def floored_length(log_length: Tensor, floor: Tensor) -> Tensor:
+    """The trajectory length a transition uses: ``exp(log_length)``, at least ``floor``."""
+    return torch.maximum(log_length.exp(), floor)
 
 
 def chees_steps(jitter: Tensor, length: Tensor, eps: Tensor, max_num_steps: int) -> Tensor:
@@ -515,7 +525,7 @@ def chees_scan(
         noise, u, jitter, steps, dual_schedule, moments_schedule, length_schedule = draw
         c = noise.shape[0]
         if settings.count_steps:
-            t = torch.maximum(lengths[0].exp(), floor) if settings.adapt_length else length
+            t = floored_length(lengths[0], floor) if settings.adapt_length else length
             steps = chees_steps(jitter, t, eps, settings.max_num_steps)
         x = state[0]
         new, info, end = hmc_kernel(
