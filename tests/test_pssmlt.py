@@ -646,11 +646,13 @@ def agreement(monkeypatch, path_traced, beta=None) -> dict:
     return {"z2": z2, "limit": float(np.quantile(null, 1 - 1e-4))}
 
 
+@pytest.mark.slow  # with its negative control: ~20 s of the fast tier's 5 min
 def test_pssmlt_image_equals_path_tracing(monkeypatch, path_traced):
     report = agreement(monkeypatch, path_traced)
     assert report["z2"] < report["limit"], report
 
 
+@pytest.mark.slow  # with its negative control: ~20 s of the fast tier's 5 min
 def test_pssmlt_agreement_negative_control(monkeypatch, path_traced):
     report = agreement(monkeypatch, path_traced, beta=0.0)  # uniform on lit paths
     assert report["z2"] > report["limit"], report
